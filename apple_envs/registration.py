@@ -1,0 +1,89 @@
+"""Registration of every environment id with gymnasium, under its plain id and as ``apple_envs/<id>``.
+
+Each id names a batched env class and its constructor arguments; ``gym.make`` returns its single-env view and
+``gym.make_vec`` the batched implementation itself. Every id has a ``-sparse`` twin whose loss weight is 0 except at
+the last step. The plain ids are not taken from another package that registered them first (ap_gym registers some of
+the same names); the ``apple_envs/`` ids always resolve to ours.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+import gymnasium as gym
+
+from apple_envs.core import SingleFromVectorEnv
+from apple_envs.wrappers import SparseLabelVectorWrapper
+
+NAMESPACE = "apple_envs"
+_CIRCLE_SQUARE = "apple_envs.glimpse.circle_square:CircleSquareVectorEnv"
+_CIFAR10 = "apple_envs.glimpse.glimpse_env:CIFAR10VectorEnv"
+
+# id -> (batched env class, constructor arguments)
+ENVS: dict[str, tuple[str, dict[str, Any]]] = {
+    "CircleSquare-v0": (_CIRCLE_SQUARE, {}),
+    "CircleSquare-nograd-v0": (_CIRCLE_SQUARE, {"show_gradient": False}),
+    "CircleSquareHideAndSeek-v0": (_CIRCLE_SQUARE, {"hide_and_seek": True, "step_limit": 32}),
+    "CircleSquareHideAndSeekNoPrediction-v0": (
+        _CIRCLE_SQUARE,
+        {"hide_and_seek": True, "step_limit": 32, "with_prediction": False},
+    ),
+    "CIFAR10-v0": (_CIFAR10, {"split": "train"}),
+    "CIFAR10-train-v0": (_CIFAR10, {"split": "train"}),
+    "CIFAR10-test-v0": (_CIFAR10, {"split": "test"}),
+}
+
+
+def _load(class_path: str) -> type:
+    module_name, class_name = class_path.split(":")
+    return getattr(importlib.import_module(module_name), class_name)
+
+
+def make_vector_env(
+    vector_env_class: str,
+    num_envs: int = 1,
+    sparse_labels: bool = False,
+    render_mode: str | None = None,
+    **kwargs: Any,
+) -> gym.vector.VectorEnv:
+    """Build a registered batched env (the ``vector_entry_point`` of every id)."""
+    env = _load(vector_env_class)(num_envs=num_envs, render_mode=render_mode, **kwargs)
+    return SparseLabelVectorWrapper(env) if sparse_labels else env
+
+
+def make_env(vector_env_class: str, sparse_labels: bool = False, render_mode: str | None = None, **kwargs: Any) -> gym.Env:
+    """Build the single-env view of a registered env (the ``entry_point`` of every id)."""
+    return SingleFromVectorEnv(make_vector_env(vector_env_class, 1, sparse_labels, render_mode, **kwargs))
+
+
+def sparse_id(env_id: str) -> str:
+    """``"CircleSquare-v0"`` -> ``"CircleSquare-sparse-v0"``."""
+    name, version = env_id.rsplit("-v", 1)
+    return f"{name}-sparse-v{version}"
+
+
+def all_env_ids() -> list[str]:
+    """Every plain id that this package registers, the sparse variants included."""
+    return [variant for env_id in ENVS for variant in (env_id, sparse_id(env_id))]
+
+
+def _register(env_id: str, vector_env_class: str, kwargs: dict[str, Any]) -> None:
+    existing = gym.registry.get(env_id)
+    if existing is not None:
+        # Ours already (a second registration), or another package's: keep it either way.
+        return
+    gym.register(
+        id=env_id,
+        entry_point="apple_envs.registration:make_env",
+        vector_entry_point="apple_envs.registration:make_vector_env",
+        kwargs={"vector_env_class": vector_env_class, **kwargs},
+    )
+
+
+def register_envs() -> None:
+    """Register every id (idempotent)."""
+    for env_id, (vector_env_class, kwargs) in ENVS.items():
+        for variant, variant_kwargs in ((env_id, kwargs), (sparse_id(env_id), {**kwargs, "sparse_labels": True})):
+            _register(variant, vector_env_class, variant_kwargs)
+            _register(f"{NAMESPACE}/{variant}", vector_env_class, variant_kwargs)

@@ -1,0 +1,49 @@
+"""Environment steps per second, single and batched, with random actions.
+
+    python benchmarks/env_throughput.py                      # the glimpse tasks
+    python benchmarks/env_throughput.py --ids CIFAR10-v0     # needs the CIFAR-10 binaries in $APPLE_DATA_DIR
+"""
+
+import argparse
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import apple_envs  # noqa: F401  (registers the ids)
+
+DEFAULT_IDS = ["CircleSquare-v0", "CircleSquareHideAndSeek-v0"]
+
+
+def steps_per_second(env: gym.Env | gym.vector.VectorEnv, num_steps: int) -> float:
+    """Env steps per second (summed over sub-envs), with actions sampled before timing."""
+    num_envs = getattr(env, "num_envs", 1)
+    env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(256)]
+    env.reset(seed=0)
+    start = time.perf_counter()
+    for step in range(num_steps):
+        _, _, terminated, truncated, _ = env.step(actions[step % len(actions)])
+        if num_envs == 1 and not isinstance(env, gym.vector.VectorEnv) and (terminated or truncated):
+            env.reset()
+    return num_steps * num_envs / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--ids", nargs="+", default=DEFAULT_IDS)
+    parser.add_argument("--steps", type=int, default=5000, help="steps per measurement (batched: steps of the batch)")
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 4, 16])
+    args = parser.parse_args()
+    print(f"{'id':<32} {'mode':<14} {'steps/s':>10}")
+    for env_id in args.ids:
+        rate = steps_per_second(gym.make(env_id), args.steps)
+        print(f"{env_id:<32} {'gym.make':<14} {rate:>10.0f}")
+        for num_envs in args.num_envs:
+            rate = steps_per_second(gym.make_vec(env_id, num_envs=num_envs), max(args.steps // num_envs, 50))
+            print(f"{env_id:<32} {f'make_vec x{num_envs}':<14} {rate:>10.0f}")
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=3)
+    main()

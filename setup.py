@@ -1,0 +1,41 @@
+import os
+import sys
+import sysconfig
+from pathlib import Path
+
+from setuptools import find_packages, setup
+
+HERE = Path(__file__).parent
+# Gymnasium 1.x has no plugin entry points, so apple_envs.pth (installed into site-packages, for regular and editable
+# installs alike) registers our env ids whenever gymnasium is imported; see _apple_envs_autoregister.py.
+SITE_PACKAGES = os.path.relpath(sysconfig.get_path("purelib"), sys.prefix)
+
+setup(
+    name="sb3-apple",
+    version="0.1.0",
+    description="APPLE (Active Perception Policy Learning) for Stable-Baselines3, and its active-perception benchmark",
+    long_description=(HERE / "README.md").read_text(encoding="utf-8"),
+    long_description_content_type="text/markdown",
+    license="MIT",
+    python_requires=">=3.10",
+    packages=find_packages(include=["sb3_apple", "sb3_apple.*", "apple_envs", "apple_envs.*"]),
+    py_modules=["_apple_envs_autoregister"],
+    data_files=[(SITE_PACKAGES, ["apple_envs.pth"])],
+    # The lower bounds are the versions the test suite was run with.
+    install_requires=[
+        "torch>=2.15",
+        "stable-baselines3>=2.9.2",
+        "sb3-contrib>=2.9.2",
+        "gymnasium>=1.4",
+        "numpy>=2.4",
+        "trimesh>=5.2",
+        "opencv-python-headless>=5.1",
+        "tensorboard>=2.22",
+        "scikit-learn>=1.9",
+        "tqdm>=4.70",
+    ],
+    extras_require={
+        "test": ["pytest>=9.2"],
+        "apgym": ["ap-gym>=0.7", "aiohttp>=3.9"],
+    },
+)

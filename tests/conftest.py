@@ -1,0 +1,28 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from apple_envs.glimpse.datasets import CIFAR10_TEST_FILES, CIFAR10_TRAIN_FILES
+
+CIFAR_RECORDS_PER_FILE = 4
+
+
+def write_cifar10_binary(path: Path, images: np.ndarray, labels: np.ndarray) -> None:
+    """Write images (n, 32, 32, 3) uint8 in the official layout: a label byte, then the R, G and B planes."""
+    planes = images.transpose(0, 3, 1, 2).reshape(len(images), -1)
+    records = np.concatenate([labels.astype(np.uint8)[:, None], planes], axis=1)
+    path.write_bytes(records.astype(np.uint8).tobytes())
+
+
+@pytest.fixture
+def cifar_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A tiny CIFAR-10 binary distribution in cifar-10-batches-bin/, announced through APPLE_DATA_DIR."""
+    folder = tmp_path / "cifar-10-batches-bin"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for name in CIFAR10_TRAIN_FILES + CIFAR10_TEST_FILES:
+        images = rng.integers(0, 256, size=(CIFAR_RECORDS_PER_FILE, 32, 32, 3), dtype=np.uint8)
+        write_cifar10_binary(folder / name, images, rng.integers(0, 10, size=CIFAR_RECORDS_PER_FILE))
+    monkeypatch.setenv("APPLE_DATA_DIR", str(tmp_path))
+    return folder

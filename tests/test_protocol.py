@@ -1,0 +1,201 @@
+"""The ap_gym protocol, checked on every registered id."""
+
+import json
+import subprocess
+import sys
+from importlib import metadata
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+
+import apple_envs
+from apple_envs import has_prediction
+
+ALL_IDS = apple_envs.all_env_ids()
+CIFAR_IDS = [env_id for env_id in ALL_IDS if env_id.startswith("CIFAR10")]
+
+
+@pytest.fixture(params=ALL_IDS)
+def env_id(request, cifar_dir):
+    return request.param
+
+
+def rollout_actions(env: gym.Env, steps: int, seed: int) -> list[dict]:
+    space = env.action_space
+    space.seed(seed)
+    return [space.sample() for _ in range(steps)]
+
+
+def test_check_env(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    check_env(env.unwrapped, skip_render_check=False)
+    frame = env.unwrapped.render() if env.unwrapped.render_mode else None
+    assert frame is None or (frame.ndim == 3 and frame.dtype == np.uint8)
+
+
+def test_protocol_attributes_and_namespaced_id(env_id):
+    env = gym.make(env_id).unwrapped
+    assert set(env.action_space.spaces) == {"action", "prediction"}
+    assert env.inner_action_space is env.action_space["action"]
+    assert env.prediction_space is env.action_space["prediction"]
+    assert env.prediction_target_space is not None and env.loss_fn is not None
+    assert "time_step" in env.observation_space.spaces
+    namespaced = gym.make(f"apple_envs/{env_id}").unwrapped
+    assert namespaced.observation_space == env.observation_space
+
+
+def test_reward_identity_and_torch_loss(env_id):
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=3)
+    terminated = False
+    while not terminated:
+        action = env.action_space.sample()
+        _, reward, terminated, truncated, info = env.step(action)
+        assert not truncated
+        target, loss = info["prediction"]["target"], info["prediction"]["loss"]
+        assert reward == pytest.approx(info["base_reward"] - loss, abs=1e-9)
+        expected = env.loss_fn.numpy(action["prediction"], target)
+        assert loss == pytest.approx(float(expected), abs=1e-9)
+        if has_prediction(env.prediction_space):
+            torch_target = (
+                {key: torch.as_tensor(value) for key, value in target.items()}
+                if isinstance(target, dict)
+                else torch.as_tensor(target)
+            )
+            torch_loss = env.loss_fn.torch(torch.as_tensor(action["prediction"]), torch_target)
+            assert float(torch_loss) == pytest.approx(float(loss), abs=1e-6)
+            assert "metrics" in info["prediction"]
+
+
+def test_step_limit_and_time_step(env_id):
+    env = gym.make(env_id).unwrapped
+    observation, _ = env.reset(seed=0)
+    step_limit = env.vector_env.unwrapped.step_limit
+    assert observation["time_step"] == pytest.approx(-1.0)
+    for t in range(1, step_limit + 1):
+        observation, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        assert observation["time_step"] == pytest.approx(2 * t / step_limit - 1, abs=1e-6)
+        assert terminated == (t == step_limit) and not truncated
+
+
+def test_seeded_determinism(env_id):
+    runs = []
+    for _ in range(2):
+        env = gym.make(env_id)
+        observations = [env.reset(seed=11)[0]]
+        rewards = []
+        for action in rollout_actions(env, 20, seed=5):  # crosses one episode end for 16-step tasks
+            observation, reward, terminated, _, _ = env.step(action)
+            observations.append(observation)
+            rewards.append(reward)
+            if terminated:
+                observations.append(env.reset()[0])
+        runs.append((observations, rewards))
+    (obs_a, rewards_a), (obs_b, rewards_b) = runs
+    assert rewards_a == rewards_b
+    for a, b in zip(obs_a, obs_b):
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])
+    env = gym.make(env_id)
+    other = env.reset(seed=12)[0]
+    assert not all(np.array_equal(other[key], obs_a[0][key]) for key in other)
+
+
+@pytest.mark.parametrize("num_envs", [1, 3])
+def test_make_vec_matches_single_envs(env_id, num_envs):
+    step_limit = gym.make(env_id).unwrapped.vector_env.unwrapped.step_limit
+    vector_env = gym.make_vec(env_id, num_envs=num_envs)
+    assert vector_env.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
+    singles = [gym.make(env_id) for _ in range(num_envs)]
+    vector_obs, _ = vector_env.reset(seed=100)
+    single_obs = [env.reset(seed=100 + i)[0] for i, env in enumerate(singles)]
+    rng = np.random.default_rng(0)
+    for step in range(step_limit + 3):  # one autoreset included
+        for i, observation in enumerate(single_obs):
+            for key in observation:
+                np.testing.assert_allclose(vector_obs[key][i], observation[key], atol=1e-6, err_msg=f"{key} @ {step}")
+        action = vector_env.action_space.sample()
+        action["action"] = rng.uniform(-1, 1, size=action["action"].shape).astype(np.float32)
+        vector_obs, vector_reward, vector_terminated, _, vector_info = vector_env.step(action)
+        if step == step_limit:
+            # NEXT_STEP autoreset: the step after the last only starts the next episode and earns nothing
+            np.testing.assert_array_equal(vector_reward, 0.0)
+            np.testing.assert_array_equal(vector_obs["time_step"], -1.0)
+            single_obs = [env.reset()[0] for env in singles]
+            continue
+        for i, env in enumerate(singles):
+            single_action = {key: value[i] for key, value in action.items()}
+            single_obs[i], reward, terminated, _, _ = env.step(single_action)
+            assert reward == pytest.approx(vector_reward[i], abs=1e-6)
+            assert terminated == vector_terminated[i]
+
+
+def test_sparse_variant_weights_only_the_last_step():
+    env = gym.make("CircleSquare-sparse-v0").unwrapped
+    dense = gym.make("CircleSquare-v0").unwrapped
+    env.reset(seed=1)
+    dense.reset(seed=1)
+    terminated = False
+    while not terminated:
+        action = env.action_space.sample()
+        _, reward, terminated, _, info = env.step(action)
+        _, dense_reward, _, _, dense_info = dense.step(action)
+        weight = info["prediction"]["target"]["weight"]
+        assert weight == float(terminated)
+        assert info["prediction"]["target"]["target"] == dense_info["prediction"]["target"]
+        assert reward == pytest.approx(info["base_reward"] - weight * dense_info["prediction"]["loss"], abs=1e-9)
+        assert info["prediction"]["metrics"] == dense_info["prediction"]["metrics"]
+    assert env.prediction_target_space["weight"].shape == ()
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("action", np.array([np.nan, 0.0], dtype=np.float32), "'action'.*NaN"),
+        ("prediction", np.array([0.0, np.inf], dtype=np.float32), "'prediction'.*NaN or inf"),
+        ("action", np.zeros(3, dtype=np.float32), r"'action'.*has shape \((1, )?3,?\).*expects \((1, )?2,?\)"),
+        ("prediction", np.zeros((1, 2), dtype=np.float32), r"'prediction'.*has shape \((1, )?1, 2\)"),
+        ("action", "left", "'action'.*cannot be read"),
+    ],
+)
+def test_bad_input_raises_value_error_naming_the_key(key, value, message):
+    for env in (gym.make("CircleSquare-v0").unwrapped, gym.make_vec("CircleSquare-v0", num_envs=1)):
+        env.reset(seed=0)
+        action = {"action": np.zeros((2,), np.float32), "prediction": np.zeros((2,), np.float32)}
+        if isinstance(env, gym.vector.VectorEnv):
+            action = {k: v[None] for k, v in action.items()}
+            value = np.asarray(value)[None] if not isinstance(value, str) else value
+        action[key] = value
+        with pytest.raises(ValueError, match=message):
+            env.step(action)
+    with pytest.raises(ValueError, match="'action' and 'prediction'"):
+        gym.make("CircleSquare-v0").unwrapped.step(np.zeros(2))
+
+
+def test_out_of_range_action_is_clipped():
+    env = gym.make("CircleSquare-v0").unwrapped
+    observation, _ = env.reset(seed=0)
+    start = observation["glimpse_pos"].copy()
+    _, reward, _, _, info = env.step({"action": np.array([5.0, 0.0], np.float32), "prediction": np.zeros(2, np.float32)})
+    # clipped to (1, 0): a move of 0.2 along x (unless the border stops it) and a penalty of 1e-3 * 1
+    assert info["base_reward"] == pytest.approx(-1e-3)
+    moved = env.vector_env.positions[0] - start
+    assert moved[1] == pytest.approx(0.0, abs=1e-6) and moved[0] == pytest.approx(min(0.2, 1 - start[0]), abs=1e-6)
+
+
+def _installed_non_editable() -> bool:
+    try:
+        direct_url = metadata.distribution("sb3-apple").read_text("direct_url.json")
+    except metadata.PackageNotFoundError:
+        return False
+    return not (direct_url and json.loads(direct_url).get("dir_info", {}).get("editable", False))
+
+
+@pytest.mark.skipif(not _installed_non_editable(), reason="the .pth hook is installed by a regular `pip install .`")
+def test_gym_make_works_without_importing_apple_envs():
+    code = "import gymnasium as gym; env = gym.make('CircleSquare-v0'); print(type(env.unwrapped).__module__)"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == "apple_envs.core"
