@@ -257,8 +257,13 @@ class ActivePerceptionVectorEnv(gym.vector.VectorEnv, ABC):
             self.env_rngs = [np.random.default_rng(seed + i) for i in range(self.num_envs)]
         elif self.env_rngs is None:
             self.env_rngs = [np.random.default_rng(s) for s in np.random.SeedSequence().spawn(self.num_envs)]
-        self._reset_envs(np.ones(self.num_envs, dtype=bool))
-        self._needs_reset[:] = False
+        # gymnasium's convention for resetting some sub-envs only (as SyncVectorEnv supports it)
+        mask = np.ones(self.num_envs, dtype=bool) if not options or "reset_mask" not in options else options["reset_mask"]
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != (self.num_envs,):
+            raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {mask.shape}.")
+        self._reset_envs(mask)
+        self._needs_reset[mask] = False
         return self._observe(), self._info()
 
     def step(

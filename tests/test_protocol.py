@@ -199,3 +199,15 @@ def test_gym_make_works_without_importing_apple_envs():
     code = "import gymnasium as gym; env = gym.make('CircleSquare-v0'); print(type(env.unwrapped).__module__)"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.strip() == "apple_envs.core"
+
+
+def test_reset_mask_resets_only_the_masked_envs():
+    env = gym.make_vec("CircleSquare-v0", num_envs=3)
+    observation, _ = env.reset(seed=0)
+    for _ in range(4):
+        observation, *_ = env.step(env.action_space.sample())
+    mask = np.array([False, True, False])
+    after, _ = env.reset(options={"reset_mask": mask})
+    np.testing.assert_array_equal(after["time_step"][mask], -1.0)
+    np.testing.assert_array_equal(after["time_step"][~mask], observation["time_step"][~mask])
+    np.testing.assert_array_equal(after["glimpse"][~mask], observation["glimpse"][~mask])
