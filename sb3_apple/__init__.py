@@ -1,7 +1,12 @@
 """APPLE (Active Perception Policy Learning) on Stable-Baselines3.
 
-The algorithms (AppleSAC, AppleCrossQ and the paper's baselines) are being built; the environments they train on are
-in :mod:`apple_envs`.
+``AppleSAC`` and ``AppleCrossQ`` train an action policy and a predictor with one shared transformer backbone on any
+env that follows the active-perception protocol (:mod:`apple_envs`, ap_gym).
 """
 
+from sb3_apple.crossq import AppleCrossQ
+from sb3_apple.sac import AppleSAC
+
 __version__ = "0.1.0"
+
+__all__ = ["AppleCrossQ", "AppleSAC"]

@@ -1,0 +1,441 @@
+"""What AppleSAC and AppleCrossQ share: env adaptation, the episode buffer, acting with history, and ``train()``.
+
+The algorithms differ only in how the critic values the current and next states (:meth:`AppleAlgorithm._critic_values`)
+and in what follows a critic step (:meth:`AppleAlgorithm._after_critic_step`); everything else, the training math
+included, is here once.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.save_util import load_from_pkl
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
+from sb3_apple.common.presets import ApplePreset, get_preset
+from sb3_apple.common.schedules import UpdateAccumulator, learning_rate_factor, linear_ramp
+from sb3_apple.common.torch_layers import uses_vision_encoder
+from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env
+
+EPISODE_STATS_WINDOW = 100
+
+
+def masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    return (values * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+def observation_has_vision(observation_space: gym.spaces.Dict) -> bool:
+    return any(uses_vision_encoder(space) for space in observation_space.spaces.values())
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A loss became NaN or inf; training stops instead of corrupting the networks."""
+
+
+class AppleAlgorithm:
+    """Mixin placed before SB3's ``SAC`` or sb3-contrib's ``CrossQ`` in the bases of an APPLE algorithm."""
+
+    algorithm_name: str  # preset family: "sac" or "crossq"
+    policy_class_for_apple: type
+    use_target_networks: bool
+
+    # ------------------------------------------------------------------------------------------------ construction
+    def _resolve(
+        self,
+        env: Any,
+        n_envs: int | None,
+        env_kwargs: dict[str, Any] | None,
+        preset_overrides: dict[str, Any],
+    ) -> tuple[ActivePerceptionVecEnv | None, ApplePreset]:
+        """Adapt the env and pick the preset by its observations (overridden by keyword)."""
+        if env is None:  # loading: the preset travels in the saved data
+            return None, get_preset(self.algorithm_name, False).override(**preset_overrides)
+        probe_envs = n_envs or 4
+        vec_env = make_active_perception_vec_env(env, probe_envs, env_kwargs)
+        preset = get_preset(self.algorithm_name, observation_has_vision(vec_env.observation_space))
+        preset = preset.override(**preset_overrides)
+        if n_envs is None and isinstance(env, str) and preset.n_envs != vec_env.num_envs:
+            vec_env.close()
+            vec_env = make_active_perception_vec_env(env, preset.n_envs, env_kwargs)
+        return vec_env, preset
+
+    def _init_apple_state(
+        self,
+        preset: ApplePreset,
+        temporal_model: str,
+        schedule_horizon: int | None,
+        transformer_kwargs: dict[str, Any] | None,
+        vit_kwargs: dict[str, Any] | None,
+    ) -> None:
+        self.preset = preset
+        self.temporal_model = temporal_model
+        self.schedule_horizon = schedule_horizon
+        self.transformer_kwargs = transformer_kwargs
+        self.vit_kwargs = vit_kwargs
+        self.update_accumulator = UpdateAccumulator()
+        self.n_critic_updates = 0
+        self.episode_metrics: deque[dict[str, np.ndarray]] = deque(maxlen=EPISODE_STATS_WINDOW)
+        self._running_metrics: list[list[dict[str, float]]] = []
+        self._rollout_state: dict[str, Any] | None = None
+        self._train_stats: dict[str, list[torch.Tensor]] = {}
+
+    @staticmethod
+    def _wrap_env(env: Any, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
+        # Our adapter is already a VecEnv with episode statistics; SB3's Monitor and image transposition would break
+        # the dict actions and the channels-last images.
+        if isinstance(env, ActivePerceptionVecEnv):
+            return env
+        return make_active_perception_vec_env(env, 1)
+
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        self._convert_train_freq()
+        env = self.env
+        self.target_layout = env.target_layout if env is not None else self.target_layout
+        self.max_episode_steps = env.max_episode_steps if env is not None else self.max_episode_steps
+        self.policy_kwargs = {
+            "prediction_dim": self.target_layout.prediction_dim,
+            "temporal_model": self.temporal_model,
+            "transformer_kwargs": self.transformer_kwargs,
+            "vit_kwargs": self.vit_kwargs,
+            "critic_hidden_dim": self.preset.critic_hidden_dim,
+            "critic_norm": self.preset.critic_norm,
+            "use_target_networks": self.use_target_networks,
+            "actor_learning_rate": self.preset.actor_learning_rate,
+            "critic_learning_rate": self.preset.critic_learning_rate,
+            "weight_decay": self.preset.weight_decay,
+            **{key: value for key, value in (self.policy_kwargs or {}).items() if key != "use_sde"},
+        }
+        self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs)
+        self.policy = self.policy.to(self.device)
+        self.actor, self.critic = self.policy, self.policy  # SB3 expects these aliases
+        self.target_entropy = -float(np.prod(self.action_space.shape))
+        # The temperature starts at 1 (log 0) and follows the critic's learning rate, as in the authors' code.
+        self.log_ent_coef = torch.zeros(1, device=self.device, requires_grad=True)
+        self.ent_coef_optimizer = torch.optim.AdamW(
+            [self.log_ent_coef], lr=self.preset.critic_learning_rate, weight_decay=self.preset.weight_decay
+        )
+        self.replay_buffer = None
+
+    def _make_replay_buffer(self) -> EpisodeReplayBuffer:
+        if self.buffer_size_override is not None:
+            buffer_size = self.buffer_size_override
+        elif observation_has_vision(self.observation_space):
+            buffer_size = self.preset.vision_buffer_size
+        else:
+            # Without images the whole run fits: the buffer holds every transition.
+            buffer_size = self.schedule_horizon + (self.n_envs + 1) * self.max_episode_steps
+        return EpisodeReplayBuffer(
+            buffer_size,
+            self.observation_space,
+            int(np.prod(self.action_space.shape)),
+            self.target_layout,
+            self.max_episode_steps,
+            self.n_envs,
+            self.device,
+        )
+
+    # ---------------------------------------------------------------------------------------------------- learning
+    def learn(self, total_timesteps: int, callback: Any = None, log_interval: int = 4, tb_log_name: str | None = None,
+              reset_num_timesteps: bool = True, progress_bar: bool = False) -> AppleAlgorithm:
+        if self.schedule_horizon is None:
+            # The schedules run over the first learn() call; a resumed or extended run keeps that horizon.
+            self.schedule_horizon = int(total_timesteps) + (0 if reset_num_timesteps else self.num_timesteps)
+        if self.replay_buffer is None:
+            self.replay_buffer = self._make_replay_buffer()
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name or type(self).__name__,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+        result = super()._setup_learn(*args, **kwargs)
+        self._rollout_state = None
+        self._running_metrics = [[] for _ in range(self.n_envs)]
+        return result
+
+    @property
+    def progress(self) -> float:
+        """Training progress over the schedule horizon, in [0, 1]."""
+        return min(1.0, self.num_timesteps / max(1, self.schedule_horizon or 1))
+
+    def current_utd(self) -> float:
+        preset = self.preset
+        return linear_ramp(preset.initial_utd, preset.final_utd, preset.utd_ramp_fraction, self.progress)
+
+    def _set_learning_rates(self) -> None:
+        factor = learning_rate_factor(self.preset.lr_schedule, self.progress, self.preset.lr_warmup_fraction)
+        for optimizer, base in (
+            (self.policy.actor_optimizer, self.preset.actor_learning_rate),
+            (self.policy.critic_optimizer, self.preset.critic_learning_rate),
+            (self.ent_coef_optimizer, self.preset.critic_learning_rate),
+        ):
+            for group in optimizer.param_groups:
+                group["lr"] = base * factor
+        self.logger.record("train/learning_rate_actor", self.preset.actor_learning_rate * factor)
+        self.logger.record("train/learning_rate_critic", self.preset.critic_learning_rate * factor)
+
+    # ----------------------------------------------------------------------------------------- acting with history
+    def _new_rollout_state(self, num_envs: int) -> dict[str, Any]:
+        steps = self.max_episode_steps + 1
+        observations = {
+            key: np.zeros((num_envs, steps, *space.shape), dtype=space.dtype)
+            for key, space in self.observation_space.spaces.items()
+        }
+        return {"observations": observations, "lengths": np.zeros(num_envs, dtype=np.int64)}
+
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: dict[str, Any] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """The full action ``{"action", "prediction"}`` for the current observation, given the episode so far.
+
+        :param observation: A single observation or a batch of them (leading dimension).
+        :param state: The episode history returned by the previous call (``None`` at the start).
+        :param episode_start: Which batch entries start a new episode (their history is dropped).
+        :return: The action and the new state, which carries the history.
+        """
+        single = np.asarray(observation["time_step"]).shape == self.observation_space["time_step"].shape
+        if single:
+            observation = {key: np.asarray(value)[None] for key, value in observation.items()}
+        num_envs = len(observation["time_step"])
+        if state is None:
+            state = self._new_rollout_state(num_envs)
+        else:
+            state = {
+                "observations": {key: value.copy() for key, value in state["observations"].items()},
+                "lengths": state["lengths"].copy(),
+            }
+        if episode_start is not None:
+            state["lengths"][np.asarray(episode_start, dtype=bool).reshape(num_envs)] = 0
+        lengths = state["lengths"]
+        if np.any(lengths > self.max_episode_steps):
+            raise ValueError(
+                f"The episode is longer than max_episode_steps={self.max_episode_steps}; pass episode_start."
+            )
+        rows = np.arange(num_envs)
+        for key, value in observation.items():
+            state["observations"][key][rows, lengths] = value
+        with torch.no_grad():
+            sequences = {
+                key: torch.as_tensor(value, device=self.device) for key, value in state["observations"].items()
+            }
+            # Causal: h at index t depends on o_0..o_t only, so the unused tail of the history is harmless.
+            states = self.policy.backbone(sequences)[torch.as_tensor(rows), torch.as_tensor(lengths)]
+            actions, _ = self.policy.sample_action(states, deterministic)
+            predictions = self.policy.prediction_head(states)
+        state["lengths"] = lengths + 1
+        action = self.policy.unscale_action(actions.cpu().numpy())
+        prediction = predictions.cpu().numpy().reshape((num_envs, *self.target_layout.prediction_shape))
+        full_action = {"action": action, "prediction": prediction}
+        if single:
+            full_action = {key: value[0] for key, value in full_action.items()}
+        return full_action, state
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
+    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        self.policy.set_training_mode(False)
+        full_action, self._rollout_state = self.predict(self._last_obs, self._rollout_state)
+        scaled_action = self.policy.scale_action(full_action["action"])
+        if self.num_timesteps < learning_starts:
+            # Warm-up: uniform actions, while the env still scores the (untrained) predictions.
+            scaled_action = np.random.uniform(-1.0, 1.0, size=scaled_action.shape).astype(np.float32)
+            full_action["action"] = self.policy.unscale_action(scaled_action)
+        return full_action, scaled_action
+
+    def _store_transition(
+        self,
+        replay_buffer: EpisodeReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        replay_buffer.add(
+            observations=self._last_obs,
+            actions=buffer_action,
+            base_rewards=np.array([info["base_reward"] for info in infos]),
+            targets=np.stack([info["target"] for info in infos]),
+            weights=np.array([info["weight"] for info in infos]),
+            terminated=np.array([info["terminated"] for info in infos]),
+            dones=dones,
+            terminal_observations={i: infos[i]["terminal_observation"] for i in np.flatnonzero(dones)},
+        )
+        for env_index, info in enumerate(infos):
+            self._running_metrics[env_index].append(info["metrics"])
+        for env_index in np.flatnonzero(dones):
+            steps = self._running_metrics[env_index]
+            if steps and steps[0]:
+                self.episode_metrics.append({name: np.array([s[name] for s in steps]) for name in steps[0]})
+            self._running_metrics[env_index] = []
+        self._rollout_state["lengths"][dones] = 0
+        self._last_obs = new_obs
+
+    def dump_logs(self) -> None:
+        for name, value in summarize_episode_metrics(list(self.episode_metrics)).items():
+            self.logger.record(f"rollout/{name}", value)
+        self.logger.record("train/utd", self.current_utd())
+        super().dump_logs()
+
+    # -------------------------------------------------------------------------------------------------- training
+    def _critic_values(
+        self,
+        states: torch.Tensor,
+        actions: torch.Tensor,
+        next_states: torch.Tensor,
+        next_actions: torch.Tensor,
+        batch: EpisodeBatch,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``Q_j(h_t, a_t)`` with gradient and ``Q_j(h_{t+1}, a')`` without, both ``(n_critics, N)``."""
+        raise NotImplementedError
+
+    def _after_critic_step(self) -> None:
+        """Hook after each critic optimizer step (SAC: Polyak-update the target networks)."""
+
+    def train(self, gradient_steps: int, batch_size: int) -> None:
+        """Run the updates due for ``gradient_steps`` new env transitions at the current UTD ratio."""
+        num_updates = self.update_accumulator.updates_for(gradient_steps, self.current_utd())
+        if num_updates == 0:
+            return
+        self.policy.set_training_mode(True)
+        self._set_learning_rates()
+        start = time.perf_counter()
+        for _ in range(num_updates):
+            self._update(self.replay_buffer.sample(batch_size))
+        self._log_train_stats(num_updates, time.perf_counter() - start)
+
+    def _update(self, batch: EpisodeBatch) -> None:
+        policy, layout, mask = self.policy, self.target_layout, batch.mask.float()
+        alpha = self.log_ent_coef.exp().detach()
+
+        # 1. One backbone pass over o_0..o_L: h[:, t] depends on o_0..o_t, so h[:, :-1] are the states h_t at which
+        #    a_t was taken and h[:, 1:] the next states h_{t+1}.
+        states_all = policy.backbone(batch.observations)
+        states, next_states = states_all[:, :-1], states_all[:, 1:]
+
+        with torch.no_grad():
+            # 2. Recompute the reward with the current prediction head: the prediction from h_t (o_0..o_t) is scored
+            #    against targets[:, t], the label of step t, by the env's own loss, weighted by w_t (weights[:, t]).
+            prediction_loss_now = layout.torch_loss(policy.prediction_head(states), batch.targets, batch.weights)
+            rewards = batch.base_rewards - prediction_loss_now
+            next_actions, next_log_prob = policy.sample_action(next_states)
+
+        # 3. Critic target: r~_t + gamma (1 - done) (min_j Q_j(h_{t+1}, a') - alpha log pi(a'|h_{t+1})).
+        flat = lambda x: x.reshape(-1, x.shape[-1])  # noqa: E731
+        q_now, q_next = self._critic_values(
+            flat(states), flat(batch.actions), flat(next_states), flat(next_actions), batch
+        )
+        not_done = 1.0 - batch.terminated.float().reshape(-1)
+        next_value = q_next.min(dim=0).values - alpha * next_log_prob.reshape(-1)
+        target_q = (rewards.reshape(-1) + self.gamma * not_done * next_value).detach()
+        flat_mask = mask.reshape(-1)
+        critic_loss = sum(masked_mean((q - target_q) ** 2, flat_mask) for q in q_now)
+        policy.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        policy.critic_optimizer.step()
+        self._after_critic_step()
+        self.n_critic_updates += 1
+        self._record("critic_loss", critic_loss)
+        self._record("reward_recomputed", masked_mean(rewards, mask))
+
+        # 4. Every policy_delay-th critic update, some actor steps: the actor loss alpha log pi - min_j Q_j(sg(h), a)
+        #    plus the supervised prediction loss, then the entropy temperature.
+        if self.n_critic_updates % self.preset.policy_delay != 0:
+            return
+        for _ in range(self.preset.actor_steps_per_round):
+            states = policy.backbone(batch.observations)[:, :-1]  # the backbone moved with the step before
+            actions, log_prob = policy.sample_action(states)
+            policy.set_critics_training_mode(False)  # BatchRenorm uses its running statistics here
+            q_actor = policy.q_values(flat(states.detach()), flat(actions)).min(dim=0).values.reshape(mask.shape)
+            policy.set_critics_training_mode(True)
+            actor_loss = masked_mean(alpha * log_prob - q_actor, mask)
+            weighted_mask = mask * batch.weights
+            step_losses = layout.torch_loss(policy.prediction_head(states), batch.targets, batch.weights)
+            prediction_loss = (step_losses * mask).sum() / weighted_mask.sum().clamp_min(1.0)
+            policy.actor_optimizer.zero_grad(set_to_none=True)
+            (actor_loss + prediction_loss).backward()
+            policy.actor_optimizer.step()
+
+            entropy_coef_loss = -masked_mean(self.log_ent_coef * (log_prob.detach() + self.target_entropy), mask)
+            self.ent_coef_optimizer.zero_grad(set_to_none=True)
+            entropy_coef_loss.backward()
+            self.ent_coef_optimizer.step()
+            alpha = self.log_ent_coef.exp().detach()
+            self._record("actor_loss", actor_loss)
+            self._record("prediction_loss", prediction_loss)
+            self._record("ent_coef_loss", entropy_coef_loss)
+
+    def _record(self, name: str, value: torch.Tensor) -> None:
+        # Kept on the device: one host sync per train() call, not one per update.
+        self._train_stats.setdefault(name, []).append(value.detach())
+
+    def _log_train_stats(self, num_updates: int, seconds: float) -> None:
+        stats = {name: torch.stack(values).mean().item() for name, values in self._train_stats.items()}
+        self._train_stats = {}
+        for name, value in stats.items():
+            if not np.isfinite(value):
+                raise NonFiniteLossError(
+                    f"train/{name} became {value} at env step {self.num_timesteps} (critic update "
+                    f"{self.n_critic_updates}); lower the learning rates or check the env's rewards."
+                )
+            self.logger.record(f"train/{name}", value)
+        self._n_updates += num_updates
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/ent_coef", float(self.log_ent_coef.exp().item()))
+        self.logger.record("train/utd", self.current_utd())
+        self.logger.record("time/updates_per_s", num_updates / max(seconds, 1e-9))
+
+    # -------------------------------------------------------------------------------------------- saving/loading
+    def save(self, path: str | os.PathLike, exclude: Any = None, include: Any = None) -> None:
+        """Save atomically: a complete file appears under ``path`` or nothing changes."""
+        final = Path(path)
+        if final.suffix != ".zip":
+            final = final.with_name(final.name + ".zip")
+        temporary = final.with_name(final.name + ".tmp")
+        super().save(temporary, exclude=exclude, include=include)
+        os.replace(temporary, final)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "actor", "critic", "_rollout_state", "_train_stats", "_running_metrics"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "policy.actor_optimizer", "policy.critic_optimizer", "ent_coef_optimizer"], ["log_ent_coef"]
+
+    def load_replay_buffer(self, path: str | os.PathLike, truncate_last_traj: bool = True) -> None:
+        self.replay_buffer = load_from_pkl(path, self.verbose)
+        if not isinstance(self.replay_buffer, EpisodeReplayBuffer):
+            raise TypeError(f"{path} does not hold an EpisodeReplayBuffer.")
+        self.replay_buffer.device = self.device
+
+
+def summarize_episode_metrics(episodes: list[dict[str, np.ndarray]]) -> dict[str, float]:
+    """Per metric: its mean at the final step (``<name>_final``), over all steps (``<name>_avg``) and per glance."""
+    if not episodes:
+        return {}
+    summary: dict[str, float] = {}
+    for name in episodes[0]:
+        values = [episode[name] for episode in episodes]
+        summary[f"{name}_final"] = float(np.mean([v[-1] for v in values]))
+        summary[f"{name}_avg"] = float(np.mean([v.mean() for v in values]))
+        length = min(len(v) for v in values)
+        for step in range(length):
+            summary[f"{name}_glance_{step:02d}"] = float(np.mean([v[step] for v in values]))
+    return summary

@@ -1,0 +1,149 @@
+"""The APPLE policy: one backbone shared by the action policy, the prediction head and the Q-networks."""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
+
+from sb3_apple.common.torch_layers import Backbone, QNetwork
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+
+
+def _adamw(parameters: list[nn.Parameter], learning_rate: float, weight_decay: float) -> torch.optim.AdamW:
+    # The fused kernel where torch has one for the device, else the multi-tensor (foreach) path.
+    try:
+        return torch.optim.AdamW(parameters, lr=learning_rate, weight_decay=weight_decay, fused=True)
+    except (RuntimeError, TypeError):
+        return torch.optim.AdamW(parameters, lr=learning_rate, weight_decay=weight_decay, foreach=True)
+
+
+class ApplePolicy(BasePolicy):
+    """Backbone ``o_0..o_t -> h_t``; heads: a tanh-Gaussian actor, a linear prediction head and twin Q-networks.
+
+    The actor optimizer trains the backbone, the actor head and the prediction head (the actor loss plus the
+    prediction loss); the critic optimizer trains the backbone and the Q-networks.
+
+    :param observation_space: Single Dict observation space.
+    :param action_space: Inner action space (a Box).
+    :param lr_schedule: SB3's schedule (unused: the algorithm sets both learning rates itself).
+    :param prediction_dim: Number of prediction outputs (0 for tasks without a prediction).
+    :param temporal_model: ``"transformer"`` or ``"lstm"``.
+    :param transformer_kwargs: Arguments of the causal transformer.
+    :param vit_kwargs: Arguments of the ViT encoder.
+    :param critic_hidden_dim: Width of the Q-networks.
+    :param critic_norm: ``"batch_renorm"`` or ``"none"``.
+    :param n_critics: Number of Q-networks.
+    :param use_target_networks: Keep Polyak-averaged copies of the backbone and the Q-networks (SAC).
+    :param actor_learning_rate: Base learning rate of the actor/prediction optimizer.
+    :param critic_learning_rate: Base learning rate of the critic optimizer.
+    :param weight_decay: AdamW weight decay of both optimizers.
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.spaces.Dict,
+        action_space: gym.spaces.Box,
+        lr_schedule: Schedule,
+        prediction_dim: int,
+        temporal_model: str = "transformer",
+        transformer_kwargs: dict[str, Any] | None = None,
+        vit_kwargs: dict[str, Any] | None = None,
+        critic_hidden_dim: int = 256,
+        critic_norm: str = "batch_renorm",
+        n_critics: int = 2,
+        use_target_networks: bool = False,
+        actor_learning_rate: float = 3e-4,
+        critic_learning_rate: float = 3e-4,
+        weight_decay: float = 1e-4,
+    ):
+        super().__init__(observation_space, action_space, squash_output=True)
+        self.prediction_dim = prediction_dim
+        self.temporal_model = temporal_model
+        self.transformer_kwargs = transformer_kwargs
+        self.vit_kwargs = vit_kwargs
+        self.critic_hidden_dim = critic_hidden_dim
+        self.critic_norm = critic_norm
+        self.n_critics = n_critics
+        self.use_target_networks = use_target_networks
+        self.actor_learning_rate = actor_learning_rate
+        self.critic_learning_rate = critic_learning_rate
+        self.weight_decay = weight_decay
+        action_dim = int(np.prod(action_space.shape))
+
+        self.backbone = Backbone(
+            observation_space, temporal_model, transformer_kwargs=transformer_kwargs, vit_kwargs=vit_kwargs
+        )
+        state_dim = self.backbone.output_dim
+        self.actor_head = nn.Linear(state_dim, 2 * action_dim)
+        self.prediction_head = nn.Linear(state_dim, prediction_dim)
+        self.critics = nn.ModuleList(
+            QNetwork(state_dim, action_dim, critic_hidden_dim, critic_norm) for _ in range(n_critics)
+        )
+        self.action_dist = SquashedDiagGaussianDistribution(action_dim)
+        if use_target_networks:
+            self.backbone_target = copy.deepcopy(self.backbone).requires_grad_(False)
+            self.critics_target = copy.deepcopy(self.critics).requires_grad_(False)
+        self.actor_optimizer = _adamw(
+            [*self.backbone.parameters(), *self.actor_head.parameters(), *self.prediction_head.parameters()],
+            actor_learning_rate,
+            weight_decay,
+        )
+        self.critic_optimizer = _adamw(
+            [*self.backbone.parameters(), *self.critics.parameters()], critic_learning_rate, weight_decay
+        )
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            prediction_dim=self.prediction_dim,
+            temporal_model=self.temporal_model,
+            transformer_kwargs=self.transformer_kwargs,
+            vit_kwargs=self.vit_kwargs,
+            critic_hidden_dim=self.critic_hidden_dim,
+            critic_norm=self.critic_norm,
+            n_critics=self.n_critics,
+            use_target_networks=self.use_target_networks,
+            actor_learning_rate=self.actor_learning_rate,
+            critic_learning_rate=self.critic_learning_rate,
+            weight_decay=self.weight_decay,
+        )
+        return data
+
+    # --------------------------------------------------------------------------------------------------- heads
+    def sample_action(self, states: torch.Tensor, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Tanh-Gaussian actions in [-1, 1] and their log-probabilities for states ``(..., D)``."""
+        mean, log_std = self.actor_head(states).chunk(2, dim=-1)
+        log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        batch_shape = mean.shape[:-1]
+        mean, log_std = mean.reshape(-1, mean.shape[-1]), log_std.reshape(-1, log_std.shape[-1])
+        actions, log_prob = self.action_dist.log_prob_from_params(mean, log_std)
+        if deterministic:
+            actions = torch.tanh(mean)
+        return actions.reshape(*batch_shape, -1), log_prob.reshape(batch_shape)
+
+    def q_values(self, states: torch.Tensor, actions: torch.Tensor, target: bool = False) -> torch.Tensor:
+        """``(n_critics, N)`` values of states ``(N, D)`` and actions ``(N, A)``."""
+        critics = self.critics_target if target else self.critics
+        return torch.stack([critic(states, actions) for critic in critics])
+
+    def set_critics_training_mode(self, mode: bool) -> None:
+        self.critics.train(mode)
+
+    # ------------------------------------------------------------------------------------------- SB3 interface
+    def forward(self, observations: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
+        """Actions for the last step of observation sequences ``(B, T, ...)``."""
+        return self.sample_action(self.backbone(observations)[:, -1], deterministic)[0]
+
+    def _predict(self, observation: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
+        # A single observation is an episode of one step; the algorithms' predict() carries the history.
+        sequences = {key: value[:, None] for key, value in observation.items()}
+        return self.forward(sequences, deterministic)

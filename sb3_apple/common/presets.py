@@ -1,0 +1,67 @@
+"""The paper's hyperparameters (Table "Hyperparameters determined by HEBO"), in one place.
+
+A preset is chosen by the algorithm and by whether the observation has an image for the vision encoder; every field
+can be overridden by the keyword of the same name when constructing the algorithm.
+
+Where the paper and the authors' configuration differ, we follow the configuration the curves were produced with:
+
+- AppleCrossQ uses its vision-encoder hyperparameters everywhere, as the paper's text and the authors' configs do
+  (the table's "no vis.-enc." column for CrossQ is not what any published run used).
+- The critic of SAC without a vision encoder has no normalization; SAC-ViT and CrossQ use BatchRenorm.
+- Batch sizes count whole episodes: 8 (32 for SAC without a vision encoder).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+
+@dataclass(frozen=True)
+class ApplePreset:
+    """Hyperparameters of one algorithm/encoder combination (see the module docstring for their sources)."""
+
+    actor_learning_rate: float
+    critic_learning_rate: float
+    lr_schedule: str  # "constant" or "cosine"
+    lr_warmup_fraction: float
+    initial_utd: float
+    final_utd: float
+    utd_ramp_fraction: float
+    batch_size: int  # episodes per update
+    critic_norm: str  # "batch_renorm" or "none"
+    learning_starts: int = 5000
+    n_envs: int = 4
+    gamma: float = 0.99
+    tau: float = 0.005
+    weight_decay: float = 1e-4
+    critic_hidden_dim: int = 256
+    policy_delay: int = 2  # critic updates per round of actor updates
+    actor_steps_per_round: int = 2  # actor/prediction/temperature steps after every policy_delay-th critic update
+    vision_buffer_size: int = 3_000_000  # transitions; without vision, the buffer holds the whole run
+
+    def override(self, **overrides: Any) -> ApplePreset:
+        known = {field.name for field in fields(self)}
+        unknown = set(overrides) - known
+        if unknown:
+            raise TypeError(f"Unknown preset keys {sorted(unknown)}; the keys are {sorted(known)}.")
+        return replace(self, **overrides)
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+PRESETS: dict[tuple[str, bool], ApplePreset] = {
+    # (algorithm, has_vision)
+    ("sac", False): ApplePreset(5e-5, 5e-4, "constant", 0.0, 0.75, 4.0, 0.9, batch_size=32, critic_norm="none"),
+    ("sac", True): ApplePreset(5e-4, 5e-5, "cosine", 0.15, 0.25, 1.5, 0.4, batch_size=8, critic_norm="batch_renorm"),
+    ("crossq", False): ApplePreset(3e-4, 6e-5, "constant", 0.0, 0.25, 3.5, 0.45, batch_size=8, critic_norm="batch_renorm"),
+    ("crossq", True): ApplePreset(3e-4, 6e-5, "constant", 0.0, 0.25, 3.5, 0.45, batch_size=8, critic_norm="batch_renorm"),
+}
+
+
+def get_preset(algorithm: str, has_vision: bool) -> ApplePreset:
+    try:
+        return PRESETS[(algorithm, has_vision)]
+    except KeyError:
+        raise ValueError(f"No preset for algorithm {algorithm!r}; use 'sac' or 'crossq'.") from None

@@ -1,0 +1,49 @@
+"""Schedules over training progress: the update-to-data (UTD) ratio and the learning rates.
+
+All schedules take ``progress = num_timesteps / schedule_horizon`` in [0, 1] (clipped), so that a run that is stopped
+early or resumed follows the same schedule as the full run.
+"""
+
+from __future__ import annotations
+
+import math
+
+
+def linear_ramp(initial: float, final: float, ramp_fraction: float, progress: float) -> float:
+    """``initial`` at progress 0, moving linearly to ``final`` at ``ramp_fraction``, then constant."""
+    if ramp_fraction <= 0:
+        return final
+    return initial + (final - initial) * min(1.0, max(0.0, progress) / ramp_fraction)
+
+
+def learning_rate_factor(schedule: str, progress: float, warmup_fraction: float = 0.0) -> float:
+    """Multiplier of the base learning rate.
+
+    :param schedule: ``"constant"`` or ``"cosine"`` (linear warm-up over ``warmup_fraction``, then cosine decay to 0
+        at progress 1).
+    """
+    progress = min(1.0, max(0.0, progress))
+    if schedule == "constant":
+        return 1.0
+    if schedule != "cosine":
+        raise ValueError(f"Unknown learning-rate schedule {schedule!r}; use 'constant' or 'cosine'.")
+    if progress < warmup_fraction:
+        return progress / warmup_fraction
+    decay_progress = (progress - warmup_fraction) / max(1e-12, 1.0 - warmup_fraction)
+    return 0.5 * (1.0 + math.cos(math.pi * decay_progress))
+
+
+class UpdateAccumulator:
+    """Turns env steps into gradient updates at a fractional UTD ratio; the fractions carry over between calls.
+
+    For example, at a UTD of 0.25 with 4 envs, every env step (4 transitions) yields one update.
+    """
+
+    def __init__(self) -> None:
+        self.pending = 0.0
+
+    def updates_for(self, new_env_steps: int, utd_ratio: float) -> int:
+        self.pending += new_env_steps * utd_ratio
+        updates = int(self.pending)
+        self.pending -= updates
+        return updates

@@ -1,0 +1,258 @@
+"""The shared backbone of APPLE: per-step observation encoders and a causal temporal model over the episode.
+
+The backbone maps a batch of observation sequences ``o_0..o_{T}`` (shape ``(B, T+1, ...)``) to states ``h_t`` that
+depend on ``o_0..o_t`` only. Right padding is harmless: with causal attention, padded steps after ``t`` cannot change
+``h_t``, so batches of episodes of different lengths need no attention mask beyond the causal one.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+VIT_MIN_PIXELS = 101  # as the authors' code: smaller images (5x5 glimpses) are flattened instead
+
+
+def sinusoidal_encoding(positions: torch.Tensor, dims: int) -> torch.Tensor:
+    """The sine/cosine positional encoding of Vaswani et al. for integer positions, shape ``positions.shape + (dims,)``."""
+    frequencies = torch.exp(
+        torch.arange(0, dims, 2, device=positions.device, dtype=torch.float32) * (-math.log(10000.0) / dims)
+    )
+    angles = positions.to(torch.float32)[..., None] * frequencies
+    encoding = torch.zeros(*positions.shape, dims, device=positions.device)
+    encoding[..., 0::2] = torch.sin(angles)
+    encoding[..., 1::2] = torch.cos(angles)[..., : dims // 2]
+    return encoding
+
+
+def uses_vision_encoder(space: gym.Space, patch_size: int = 8) -> bool:
+    """Whether an observation is an image for the ViT: channels-last, at least 101 pixels, divisible into patches."""
+    if not isinstance(space, gym.spaces.Box) or len(space.shape) != 3:
+        return False
+    height, width, _ = space.shape
+    return height * width >= VIT_MIN_PIXELS and height % patch_size == 0 and width % patch_size == 0
+
+
+class ViTEncoder(nn.Module):
+    """A small Vision Transformer for tactile images: patches, a CLS token, learned positions, pre-LN blocks.
+
+    :param image_shape: ``(H, W, C)`` of the (channels-last) input.
+    :param patch_size: Side length of the square patches.
+    :param width: Token width, which is also the output dimension (the CLS token).
+    :param num_layers: Transformer blocks.
+    :param num_heads: Attention heads.
+    :param dropout: Dropout in the blocks.
+    :param scale_uint8: Divide the input by 255 (the images are stored and fed as uint8).
+    """
+
+    def __init__(
+        self,
+        image_shape: tuple[int, int, int],
+        patch_size: int = 8,
+        width: int = 32,
+        num_layers: int = 4,
+        num_heads: int = 8,
+        dropout: float = 0.1,
+        scale_uint8: bool = True,
+    ):
+        super().__init__()
+        height, width_px, channels = image_shape
+        self.scale = 1.0 / 255.0 if scale_uint8 else 1.0
+        self.patchify = nn.Conv2d(channels, width, kernel_size=patch_size, stride=patch_size)
+        num_patches = (height // patch_size) * (width_px // patch_size)
+        self.cls_token = nn.Parameter(torch.zeros(1, 1, width))
+        self.position_embedding = nn.Parameter(torch.randn(1, num_patches + 1, width) * 0.02)
+        layer = nn.TransformerEncoderLayer(
+            width, num_heads, dim_feedforward=width, dropout=dropout, batch_first=True, norm_first=True
+        )
+        self.blocks = nn.TransformerEncoder(layer, num_layers, enable_nested_tensor=False)
+        self.output_dim = width
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """``(N, H, W, C)`` images -> ``(N, width)`` CLS embeddings."""
+        x = images.permute(0, 3, 1, 2).to(torch.float32) * self.scale
+        tokens = self.patchify(x).flatten(2).transpose(1, 2)
+        tokens = torch.cat([self.cls_token.expand(len(tokens), -1, -1), tokens], dim=1) + self.position_embedding
+        return self.blocks(tokens)[:, 0]
+
+
+class ObservationEncoder(nn.Module):
+    """Embeds each key of a Dict observation on its own and concatenates the embeddings.
+
+    Images large enough for patches go through a :class:`ViTEncoder`; everything else (small glimpses, positions,
+    ``time_step``) is flattened.
+
+    :param observation_space: The single-step Dict observation space.
+    :param vit_kwargs: Arguments of :class:`ViTEncoder`.
+    """
+
+    def __init__(self, observation_space: gym.spaces.Dict, vit_kwargs: dict | None = None):
+        super().__init__()
+        self.keys = sorted(observation_space.spaces)
+        self.vision_encoders = nn.ModuleDict()
+        self.output_dim = 0
+        for key in self.keys:
+            space = observation_space[key]
+            if uses_vision_encoder(space):
+                encoder = ViTEncoder(space.shape, scale_uint8=space.dtype == np.uint8, **(vit_kwargs or {}))
+                self.vision_encoders[key] = encoder
+                self.output_dim += encoder.output_dim
+            else:
+                self.output_dim += int(np.prod(space.shape))
+
+    @property
+    def has_vision(self) -> bool:
+        return len(self.vision_encoders) > 0
+
+    def forward(self, observations: dict[str, torch.Tensor], batch_dims: int) -> torch.Tensor:
+        """Observations with ``batch_dims`` leading dimensions -> ``(*batch, output_dim)``."""
+        embeddings = []
+        for key in self.keys:
+            value = observations[key]
+            batch_shape = value.shape[:batch_dims]
+            if key in self.vision_encoders:
+                flat = self.vision_encoders[key](value.reshape(-1, *value.shape[batch_dims:]))
+            else:
+                flat = value.reshape(-1, int(np.prod(value.shape[batch_dims:], dtype=np.int64))).to(torch.float32)
+            embeddings.append(flat.reshape(*batch_shape, -1))
+        return torch.cat(embeddings, dim=-1)
+
+
+class CausalTransformer(nn.Module):
+    """A causal transformer over the steps of an episode (pre-LN blocks on ``scaled_dot_product_attention``).
+
+    :param input_dim: Width of the per-step embeddings.
+    :param model_dim: Width of the model; inputs are mapped to it and scaled by ``sqrt(model_dim)``.
+    :param num_layers: Transformer blocks.
+    :param num_heads: Attention heads.
+    :param feedforward_dim: Hidden width of the blocks' MLP.
+    :param dropout: Dropout on the inputs, in attention and in the MLP.
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        model_dim: int = 128,
+        num_layers: int = 3,
+        num_heads: int = 8,
+        feedforward_dim: int = 64,
+        dropout: float = 0.1,
+    ):
+        super().__init__()
+        self.model_dim = model_dim
+        self.input_projection = nn.Linear(input_dim, model_dim)
+        self.input_dropout = nn.Dropout(dropout)
+        layer = nn.TransformerEncoderLayer(
+            model_dim, num_heads, feedforward_dim, dropout, batch_first=True, norm_first=True
+        )
+        self.blocks = nn.TransformerEncoder(layer, num_layers, enable_nested_tensor=False)
+        self.output_dim = model_dim
+
+    def forward(self, embeddings: torch.Tensor) -> torch.Tensor:
+        """``(B, T, input_dim)`` -> ``(B, T, model_dim)``; position ``t`` sees positions ``0..t`` only."""
+        steps = embeddings.shape[1]
+        positions = torch.arange(steps, device=embeddings.device)
+        x = self.input_projection(embeddings) * math.sqrt(self.model_dim)
+        x = self.input_dropout(x + sinusoidal_encoding(positions, self.model_dim))
+        causal_mask = nn.Transformer.generate_square_subsequent_mask(steps, device=embeddings.device)
+        return self.blocks(x, mask=causal_mask, is_causal=True)
+
+
+class LSTMTemporalModel(nn.Module):
+    """An LSTM over the steps of an episode, as the paper's LSTM ablation (causal by construction).
+
+    :param input_dim: Width of the per-step embeddings.
+    :param hidden_dim: LSTM width (128, the transformer's width, by default).
+    :param num_layers: Stacked LSTM layers.
+    """
+
+    def __init__(self, input_dim: int, hidden_dim: int = 128, num_layers: int = 1):
+        super().__init__()
+        self.lstm = nn.LSTM(input_dim, hidden_dim, num_layers, batch_first=True)
+        self.output_dim = hidden_dim
+
+    def forward(self, embeddings: torch.Tensor) -> torch.Tensor:
+        return self.lstm(embeddings)[0]
+
+
+class Backbone(nn.Module):
+    """Per-step encoder followed by a temporal model: ``o_0..o_t -> h_t`` for every ``t`` at once.
+
+    :param observation_space: The single-step Dict observation space.
+    :param temporal_model: ``"transformer"`` (the paper's) or ``"lstm"`` (its ablation).
+    :param transformer_kwargs: Arguments of :class:`CausalTransformer`.
+    :param lstm_kwargs: Arguments of :class:`LSTMTemporalModel`.
+    :param vit_kwargs: Arguments of :class:`ViTEncoder`.
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.spaces.Dict,
+        temporal_model: str = "transformer",
+        transformer_kwargs: dict | None = None,
+        lstm_kwargs: dict | None = None,
+        vit_kwargs: dict | None = None,
+    ):
+        super().__init__()
+        self.encoder = ObservationEncoder(observation_space, vit_kwargs)
+        if temporal_model == "transformer":
+            self.temporal = CausalTransformer(self.encoder.output_dim, **(transformer_kwargs or {}))
+        elif temporal_model == "lstm":
+            self.temporal = LSTMTemporalModel(self.encoder.output_dim, **(lstm_kwargs or {}))
+        else:
+            raise ValueError(f"temporal_model must be 'transformer' or 'lstm', got {temporal_model!r}.")
+        self.output_dim = self.temporal.output_dim
+
+    def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Observation sequences ``(B, T, ...)`` per key -> states ``(B, T, output_dim)``."""
+        return self.temporal(self.encoder(observations, batch_dims=2))
+
+
+class QNetwork(nn.Module):
+    """``Q(h, a)``: normalized inputs, two hidden layers with a residual connection, ReLU, a scalar output.
+
+    :param state_dim: Width of ``h``.
+    :param action_dim: Width of ``a``.
+    :param hidden_dim: Width of the hidden layers.
+    :param norm: ``"batch_renorm"`` (sb3-contrib's BatchRenorm1d, running-average momentum 0.01) or ``"none"``.
+    :param renorm_warmup_steps: Steps during which BatchRenorm behaves as BatchNorm.
+    """
+
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        hidden_dim: int = 256,
+        norm: str = "batch_renorm",
+        renorm_warmup_steps: int = 100_000,
+    ):
+        super().__init__()
+        if norm not in ("batch_renorm", "none"):
+            raise ValueError(f"norm must be 'batch_renorm' or 'none', got {norm!r}.")
+
+        def make_norm(width: int) -> nn.Module:
+            if norm == "none":
+                return nn.Identity()
+            from sb3_contrib.common.torch_layers import BatchRenorm1d
+
+            return BatchRenorm1d(width, momentum=0.01, warmup_steps=renorm_warmup_steps)
+
+        self.input_dim = state_dim + action_dim
+        self.hidden_dim = hidden_dim
+        self.state_norm, self.action_norm = make_norm(state_dim), make_norm(action_dim)
+        self.hidden1, self.norm1 = nn.Linear(self.input_dim, hidden_dim), make_norm(hidden_dim)
+        self.hidden2, self.norm2 = nn.Linear(hidden_dim, hidden_dim), make_norm(hidden_dim)
+        self.output = nn.Linear(hidden_dim, 1)
+
+    def forward(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``(N, state_dim), (N, action_dim)`` -> ``(N,)``."""
+        x = torch.cat([self.state_norm(state), self.action_norm(action)], dim=-1)
+        # The residual is the input, zero-padded or cut to the hidden width (as in the authors' critic).
+        skip = nn.functional.pad(x, (0, max(0, self.hidden_dim - self.input_dim)))[:, : self.hidden_dim]
+        x = torch.relu(self.norm1(self.hidden1(x)))
+        x = torch.relu(self.norm2(self.hidden2(x)) + skip)
+        return self.output(x)[:, 0]

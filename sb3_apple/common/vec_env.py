@@ -1,0 +1,184 @@
+"""The adapter between active-perception envs (gymnasium, NEXT_STEP autoreset) and SB3's VecEnv."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_apple.common.prediction import TargetLayout
+
+
+def _find_attribute(env: Any, name: str) -> Any:
+    """An attribute of an env that may sit below gymnasium wrappers or inside a SyncVectorEnv."""
+    for candidate in (env, getattr(env, "unwrapped", None)):
+        if candidate is not None and hasattr(candidate, name):
+            return getattr(candidate, name)
+    if isinstance(env, gym.vector.SyncVectorEnv):
+        try:
+            return env.envs[0].get_wrapper_attr(name)
+        except AttributeError:
+            pass
+    raise AttributeError(name)
+
+
+def _max_episode_steps(env: Any) -> int | None:
+    spec = getattr(env, "spec", None)
+    if spec is not None and spec.max_episode_steps:
+        return int(spec.max_episode_steps)
+    for name in ("step_limit", "max_episode_steps"):
+        try:
+            return int(_find_attribute(env, name))
+        except (AttributeError, TypeError):
+            continue
+    if isinstance(env, gym.vector.SyncVectorEnv):
+        return _max_episode_steps(env.envs[0])
+    if hasattr(env, "vector_env"):
+        return _max_episode_steps(env.vector_env)
+    return None
+
+
+class ActivePerceptionVecEnv(VecEnv):
+    """SB3 view of a batched active-perception env.
+
+    The action it takes is the dict ``{"action": (n, A), "prediction": (n, *P)}``; its ``action_space`` is the inner
+    action space (what the actor outputs). Finished sub-envs are reset at once (SB3 semantics) through gymnasium's
+    ``reset_mask``; their last observation is in ``info["terminal_observation"]``. Each step's ``info`` holds
+    ``base_reward``, the split prediction target (``target``, ``weight``), the ``metrics`` of the prediction and, at
+    the end of an episode, ``episode = {"r": return, "l": length}``.
+
+    :param env: A gymnasium vector env that follows the active-perception protocol.
+    :param max_episode_steps: Episode length bound; read from the env's spec or ``step_limit`` when not given.
+    """
+
+    def __init__(self, env: gym.vector.VectorEnv, max_episode_steps: int | None = None):
+        self.env = env
+        action_space = env.single_action_space
+        if not (isinstance(action_space, gym.spaces.Dict) and set(action_space.spaces) == {"action", "prediction"}):
+            raise TypeError(
+                f"{env} is not an active-perception env: its action space is {action_space}, not "
+                "Dict(action=..., prediction=...). Write the task on apple_envs.ActivePerceptionEnv (or "
+                "ActivePerceptionVectorEnv) so that it has a prediction, a target and a loss_fn."
+            )
+        missing = [name for name in ("loss_fn",) if not self._has(env, name)]
+        if missing:
+            raise TypeError(f"{env} is not an active-perception env: it has no {', '.join(missing)}.")
+        if not isinstance(action_space["action"], gym.spaces.Box):
+            raise TypeError(f"AppleSAC/AppleCrossQ need a Box inner action space, got {action_space['action']}.")
+        if not isinstance(env.single_observation_space, gym.spaces.Dict):
+            raise TypeError(f"Active-perception observations are Dicts, got {env.single_observation_space}.")
+        self.prediction_space = action_space["prediction"]
+        self.loss_fn = _find_attribute(env, "loss_fn")
+        try:
+            target_space = _find_attribute(env, "single_prediction_target_space")
+        except AttributeError:
+            target_space = _find_attribute(env, "prediction_target_space")
+        self.target_layout = TargetLayout(self.prediction_space, target_space, self.loss_fn)
+        self.max_episode_steps = max_episode_steps or _max_episode_steps(env)
+        if not self.max_episode_steps:
+            raise ValueError(f"Cannot tell the episode length of {env}; pass max_episode_steps=...")
+        super().__init__(env.num_envs, env.single_observation_space, action_space["action"])
+        self._actions: dict[str, np.ndarray] | None = None
+        self._episode_returns = np.zeros(self.num_envs)
+        self._episode_lengths = np.zeros(self.num_envs, dtype=np.int64)
+
+    @staticmethod
+    def _has(env: Any, name: str) -> bool:
+        try:
+            _find_attribute(env, name)
+            return True
+        except AttributeError:
+            return False
+
+    def reset(self) -> dict[str, np.ndarray]:
+        seeds = [seed for seed in self._seeds] if any(seed is not None for seed in self._seeds) else None
+        observation, _ = self.env.reset(seed=seeds)
+        self._reset_seeds()
+        self._episode_returns[:] = 0
+        self._episode_lengths[:] = 0
+        return observation
+
+    def step_async(self, actions: dict[str, np.ndarray]) -> None:
+        self._actions = actions
+
+    def step_wait(self) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, list[dict]]:
+        observation, reward, terminated, truncated, info = self.env.step(self._actions)
+        dones = np.asarray(terminated) | np.asarray(truncated)
+        targets, weights = self.target_layout.split(info["prediction"]["target"], self.num_envs)
+        metrics = info["prediction"].get("metrics", {})
+        base_reward = np.asarray(info["base_reward"], dtype=np.float64).reshape(self.num_envs)
+        self._episode_returns += reward
+        self._episode_lengths += 1
+        infos = [
+            {
+                "base_reward": base_reward[i],
+                "target": targets[i],
+                "weight": weights[i],
+                "metrics": {name: float(np.asarray(value)[i]) for name, value in metrics.items()},
+                "terminated": bool(terminated[i]),
+                "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
+            }
+            for i in range(self.num_envs)
+        ]
+        if dones.any():
+            for i in np.flatnonzero(dones):
+                infos[i]["terminal_observation"] = {key: value[i].copy() for key, value in observation.items()}
+                infos[i]["episode"] = {"r": float(self._episode_returns[i]), "l": int(self._episode_lengths[i])}
+            reset_observation, _ = self.env.reset(options={"reset_mask": dones})
+            observation = {key: np.where(self._expand(dones, value), reset_observation[key], value)
+                           for key, value in observation.items()}
+            self._episode_returns[dones] = 0
+            self._episode_lengths[dones] = 0
+        return observation, np.asarray(reward, dtype=np.float32), dones, infos
+
+    @staticmethod
+    def _expand(mask: np.ndarray, like: np.ndarray) -> np.ndarray:
+        return mask.reshape((-1,) + (1,) * (like.ndim - 1))
+
+    def close(self) -> None:
+        self.env.close()
+
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        return self.env.render()
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        return [_find_attribute(self.env, attr_name)] * len(self._get_indices(indices))
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        setattr(self.env, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
+        return [getattr(self.env, method_name)(*method_args, **method_kwargs)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
+        return [False] * len(self._get_indices(indices))
+
+    def _get_indices(self, indices: Any) -> Sequence[int]:
+        if indices is None:
+            return range(self.num_envs)
+        return [indices] if isinstance(indices, int) else indices
+
+
+def make_active_perception_vec_env(
+    env: str | gym.Env | gym.vector.VectorEnv | VecEnv, n_envs: int = 4, env_kwargs: dict | None = None
+) -> ActivePerceptionVecEnv:
+    """Build the SB3 VecEnv of an env id (batched through ``gym.make_vec``), a gymnasium env or a vector env."""
+    if isinstance(env, ActivePerceptionVecEnv):
+        return env
+    if isinstance(env, str):
+        import apple_envs  # noqa: F401  (registers our ids for editable installs)
+
+        return ActivePerceptionVecEnv(gym.make_vec(env, num_envs=n_envs, **(env_kwargs or {})))
+    if isinstance(env, gym.vector.VectorEnv):
+        return ActivePerceptionVecEnv(env)
+    if isinstance(env, gym.Env):
+        return ActivePerceptionVecEnv(gym.vector.SyncVectorEnv([lambda: env]), _max_episode_steps(env))
+    if isinstance(env, VecEnv):
+        raise TypeError(
+            "An SB3 VecEnv of active-perception envs cannot carry the dict actions {'action', 'prediction'}; pass "
+            "the env id, the gymnasium env or a gymnasium vector env instead."
+        )
+    raise TypeError(f"Expected an env id, a gymnasium env or vector env, got {type(env).__name__}.")
