@@ -2,10 +2,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from apple_envs.glimpse.datasets import CIFAR10_TEST_FILES, CIFAR10_TRAIN_FILES
 
 CIFAR_RECORDS_PER_FILE = 4
+
+# The networks of the tests are tiny: one thread avoids oversubscribing CI's two cores.
+torch.set_num_threads(1)
 
 
 def write_cifar10_binary(path: Path, images: np.ndarray, labels: np.ndarray) -> None:

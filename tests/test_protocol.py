@@ -187,11 +187,12 @@ def test_out_of_range_action_is_clipped():
 
 
 def _installed_non_editable() -> bool:
-    try:
-        direct_url = metadata.distribution("sb3-apple").read_text("direct_url.json")
-    except metadata.PackageNotFoundError:
-        return False
-    return not (direct_url and json.loads(direct_url).get("dir_info", {}).get("editable", False))
+    """A `pip install .` of this project (an editable install has no .pth hook; a bare checkout none at all)."""
+    for distribution in metadata.distributions(name="sb3-apple"):
+        direct_url = distribution.read_text("direct_url.json")
+        if direct_url:
+            return not json.loads(direct_url).get("dir_info", {}).get("editable", False)
+    return False
 
 
 @pytest.mark.skipif(not _installed_non_editable(), reason="the .pth hook is installed by a regular `pip install .`")

@@ -162,9 +162,13 @@ class AppleAlgorithm:
         )
 
     def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+        previous_observation = self._last_obs
         result = super()._setup_learn(*args, **kwargs)
-        self._rollout_state = None
-        self._running_metrics = [[] for _ in range(self.n_envs)]
+        if self._last_obs is not previous_observation or self._rollout_state is None:
+            # SB3 reset the envs: the episodes that were running (e.g. in a checkpoint) are gone.
+            self._rollout_state = None
+            self._running_metrics = [[] for _ in range(self.n_envs)]
+            self.replay_buffer.discard_running_episodes()
         return result
 
     @property
@@ -348,13 +352,13 @@ class AppleAlgorithm:
         target_q = (rewards.reshape(-1) + self.gamma * not_done * next_value).detach()
         flat_mask = mask.reshape(-1)
         critic_loss = sum(masked_mean((q - target_q) ** 2, flat_mask) for q in q_now)
+        self._record("critic_loss", critic_loss)
+        self._record("reward_recomputed", masked_mean(rewards, mask))
         policy.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
         policy.critic_optimizer.step()
         self._after_critic_step()
         self.n_critic_updates += 1
-        self._record("critic_loss", critic_loss)
-        self._record("reward_recomputed", masked_mean(rewards, mask))
 
         # 4. Every policy_delay-th critic update, some actor steps: the actor loss alpha log pi - min_j Q_j(sg(h), a)
         #    plus the supervised prediction loss, then the entropy temperature.
@@ -370,6 +374,8 @@ class AppleAlgorithm:
             weighted_mask = mask * batch.weights
             step_losses = layout.torch_loss(policy.prediction_head(states), batch.targets, batch.weights)
             prediction_loss = (step_losses * mask).sum() / weighted_mask.sum().clamp_min(1.0)
+            self._record("actor_loss", actor_loss)
+            self._record("prediction_loss", prediction_loss)
             policy.actor_optimizer.zero_grad(set_to_none=True)
             (actor_loss + prediction_loss).backward()
             policy.actor_optimizer.step()
@@ -379,23 +385,27 @@ class AppleAlgorithm:
             entropy_coef_loss.backward()
             self.ent_coef_optimizer.step()
             alpha = self.log_ent_coef.exp().detach()
-            self._record("actor_loss", actor_loss)
-            self._record("prediction_loss", prediction_loss)
             self._record("ent_coef_loss", entropy_coef_loss)
 
     def _record(self, name: str, value: torch.Tensor) -> None:
-        # Kept on the device: one host sync per train() call, not one per update.
+        # Kept on the device: one host sync per train() call, not one per update. On the CPU a check costs nothing,
+        # so a non-finite loss stops training before its gradient reaches the networks.
+        if self.device.type == "cpu":
+            self._raise_if_not_finite(name, float(value))
         self._train_stats.setdefault(name, []).append(value.detach())
+
+    def _raise_if_not_finite(self, name: str, value: float) -> None:
+        if not np.isfinite(value):
+            raise NonFiniteLossError(
+                f"train/{name} became {value} at env step {self.num_timesteps} (critic update "
+                f"{self.n_critic_updates}); lower the learning rates or check the env's rewards."
+            )
 
     def _log_train_stats(self, num_updates: int, seconds: float) -> None:
         stats = {name: torch.stack(values).mean().item() for name, values in self._train_stats.items()}
         self._train_stats = {}
         for name, value in stats.items():
-            if not np.isfinite(value):
-                raise NonFiniteLossError(
-                    f"train/{name} became {value} at env step {self.num_timesteps} (critic update "
-                    f"{self.n_critic_updates}); lower the learning rates or check the env's rewards."
-                )
+            self._raise_if_not_finite(name, value)
             self.logger.record(f"train/{name}", value)
         self._n_updates += num_updates
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
@@ -423,6 +433,11 @@ class AppleAlgorithm:
         self.replay_buffer = load_from_pkl(path, self.verbose)
         if not isinstance(self.replay_buffer, EpisodeReplayBuffer):
             raise TypeError(f"{path} does not hold an EpisodeReplayBuffer.")
+        if self.replay_buffer.n_envs != self.n_envs:
+            raise ValueError(
+                f"{path} was written by {self.replay_buffer.n_envs} envs, but this model has {self.n_envs}; "
+                f"set_env() an env with {self.replay_buffer.n_envs} sub-envs first."
+            )
         self.replay_buffer.device = self.device
 
 

@@ -128,6 +128,10 @@ class EpisodeReplayBuffer:
             self._env_slots[env_index] = self._claim_slot()
             self._env_steps[env_index] = 0
 
+    def discard_running_episodes(self) -> None:
+        """Forget the unfinished episodes (after the envs were reset); their slots are rewritten from step 0."""
+        self._env_steps[:] = 0
+
     @property
     def num_episodes(self) -> int:
         return int((self.lengths > 0).sum())

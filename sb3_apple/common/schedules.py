@@ -44,6 +44,6 @@ class UpdateAccumulator:
 
     def updates_for(self, new_env_steps: int, utd_ratio: float) -> int:
         self.pending += new_env_steps * utd_ratio
-        updates = int(self.pending)
+        updates = int(self.pending + 1e-9)  # 10 x 0.3 is 2.9999999999999996 in floating point
         self.pending -= updates
         return updates

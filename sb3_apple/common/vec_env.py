@@ -94,8 +94,9 @@ class ActivePerceptionVecEnv(VecEnv):
             return False
 
     def reset(self) -> dict[str, np.ndarray]:
-        seeds = [seed for seed in self._seeds] if any(seed is not None for seed in self._seeds) else None
-        observation, _ = self.env.reset(seed=seeds)
+        # SB3 seeds sub-env i with seed + i, which is what a gymnasium vector env does with the int seed.
+        seed = self._seeds[0] if self._seeds and self._seeds[0] is not None else None
+        observation, _ = self.env.reset(seed=seed)
         self._reset_seeds()
         self._episode_returns[:] = 0
         self._episode_lengths[:] = 0

@@ -1,0 +1,151 @@
+"""Evaluation and checkpointing for APPLE algorithms (SB3 callbacks)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.save_util import save_to_pkl
+
+from sb3_apple.common.algorithm import summarize_episode_metrics
+from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env
+
+
+def evaluation_env_id(env_id: str) -> str:
+    """The held-out ``-test-vN`` twin of an id when one is registered, else the id itself."""
+    name, version = env_id.rsplit("-v", 1)
+    if name.endswith("-train"):
+        name = name[: -len("-train")]
+    candidate = f"{name}-test-v{version}"
+    return candidate if candidate in gym.registry else env_id
+
+
+def evaluate_active_perception(
+    model: Any, env: ActivePerceptionVecEnv, num_episodes: int, deterministic: bool = True
+) -> dict[str, float]:
+    """Run ``num_episodes`` whole episodes and summarize their prediction metrics.
+
+    :return: ``<metric>_final``, ``<metric>_avg`` and ``<metric>_glance_<k>`` per metric, plus ``return``.
+    """
+    episodes: list[dict[str, np.ndarray]] = []
+    returns: list[float] = []
+    running: list[list[dict[str, float]]] = [[] for _ in range(env.num_envs)]
+    observation = env.reset()
+    state, episode_start = None, np.ones(env.num_envs, dtype=bool)
+    while len(episodes) < num_episodes:
+        action, state = model.predict(observation, state, episode_start, deterministic)
+        observation, _, dones, infos = env.step(action)
+        for i, info in enumerate(infos):
+            running[i].append(info["metrics"])
+            if dones[i]:
+                if running[i] and running[i][0]:
+                    episodes.append({name: np.array([s[name] for s in running[i]]) for name in running[i][0]})
+                returns.append(info["episode"]["r"])
+                running[i] = []
+        episode_start = dones
+    summary = summarize_episode_metrics(episodes[:num_episodes])
+    summary["return"] = float(np.mean(returns[:num_episodes]))
+    return summary
+
+
+class AppleEvalCallback(BaseCallback):
+    """Evaluate every ``eval_freq`` env steps on the ``-test`` env (if one exists) and log under ``eval/``.
+
+    :param eval_env: An env id (its ``-test-v0`` twin is used when registered) or an env.
+    :param eval_freq: Env steps (summed over training envs) between evaluations.
+    :param num_episodes: Episodes per evaluation.
+    :param n_envs: Parallel evaluation envs when ``eval_env`` is an id.
+    :param deterministic: Act with the mean action.
+    :param log_path: Optional CSV file that receives one row per evaluation.
+    """
+
+    def __init__(
+        self,
+        eval_env: Any,
+        eval_freq: int = 10_000,
+        num_episodes: int = 100,
+        n_envs: int = 16,
+        deterministic: bool = True,
+        log_path: str | os.PathLike | None = None,
+        verbose: int = 0,
+    ):
+        super().__init__(verbose)
+        env_id = evaluation_env_id(eval_env) if isinstance(eval_env, str) else eval_env
+        self.eval_env = make_active_perception_vec_env(env_id, n_envs)
+        self.eval_freq = eval_freq
+        self.num_episodes = num_episodes
+        self.deterministic = deterministic
+        self.log_path = Path(log_path) if log_path else None
+        self.last_results: dict[str, float] = {}
+        self._next_eval: int | None = None
+
+    def _on_step(self) -> bool:
+        if self._next_eval is None:
+            self._next_eval = (self.num_timesteps // self.eval_freq + 1) * self.eval_freq
+        if self.num_timesteps >= self._next_eval:
+            self._next_eval += self.eval_freq
+            self.evaluate()
+        return True
+
+    def evaluate(self) -> dict[str, float]:
+        self.last_results = evaluate_active_perception(self.model, self.eval_env, self.num_episodes, self.deterministic)
+        for name, value in self.last_results.items():
+            if "_glance_" not in name or name.startswith(("accuracy", "correct_label_prob", "error")):
+                self.logger.record(f"eval/{name}", value)
+        if self.log_path is not None:
+            self._append_csv(self.num_timesteps, self.last_results)
+        if self.verbose:
+            headline = {k: round(v, 3) for k, v in self.last_results.items() if k.endswith(("_final", "_avg"))}
+            print(f"eval @ {self.num_timesteps}: {headline}")
+        return self.last_results
+
+    def _append_csv(self, step: int, results: dict[str, float]) -> None:
+        new_file = not self.log_path.exists()
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        with self.log_path.open("a") as file:
+            if new_file:
+                file.write(",".join(["step", *results]) + "\n")
+            file.write(",".join([str(step), *(f"{v:.6g}" for v in results.values())]) + "\n")
+            file.flush()
+            os.fsync(file.fileno())
+
+
+class AtomicCheckpointCallback(BaseCallback):
+    """Every ``save_freq`` env steps, atomically write ``<path>.zip`` (and the replay buffer, if asked).
+
+    Each file is written to a temporary name and renamed into place, so that a killed run never leaves a truncated
+    checkpoint; ``AppleSAC.load(path)`` plus ``load_replay_buffer`` and ``learn(..., reset_num_timesteps=False)``
+    resume it.
+
+    :param save_freq: Env steps between checkpoints.
+    :param path: Checkpoint path without suffix.
+    :param save_replay_buffer: Also write ``<path>_replay_buffer.pkl``.
+    """
+
+    def __init__(self, save_freq: int, path: str | os.PathLike, save_replay_buffer: bool = False, verbose: int = 0):
+        super().__init__(verbose)
+        self.save_freq = save_freq
+        self.path = Path(path)
+        self.save_replay_buffer = save_replay_buffer
+        self._next_save: int | None = None
+
+    def _on_step(self) -> bool:
+        if self._next_save is None:
+            self._next_save = (self.num_timesteps // self.save_freq + 1) * self.save_freq
+        if self.num_timesteps >= self._next_save:
+            self._next_save += self.save_freq
+            self.save()
+        return True
+
+    def save(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.save_replay_buffer:
+            buffer_path = self.path.with_name(self.path.name + "_replay_buffer.pkl")
+            temporary = buffer_path.with_name(buffer_path.name + ".tmp")
+            save_to_pkl(temporary, self.model.replay_buffer)
+            os.replace(temporary, buffer_path)
+        self.model.save(self.path)  # AppleSAC/AppleCrossQ.save is atomic itself

@@ -1,0 +1,175 @@
+"""AppleSAC and AppleCrossQ end to end on CircleSquare: reward recomputation, acting with history, save/load."""
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+
+import apple_envs  # noqa: F401
+from sb3_apple import AppleCrossQ, AppleSAC
+from sb3_apple.common.algorithm import NonFiniteLossError
+from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback, evaluation_env_id
+
+ALGORITHMS = [AppleCrossQ, AppleSAC]
+SMALL = dict(learning_starts=64, batch_size=4, n_envs=2, seed=0)
+
+
+class RecordRewards(BaseCallback):
+    """Keeps the env's own (loss-augmented) rewards of every finished episode, keyed by its base rewards."""
+
+    def __init__(self):
+        super().__init__()
+        self.running, self.episodes = None, {}
+
+    def _on_step(self) -> bool:
+        rewards, infos, dones = self.locals["rewards"], self.locals["infos"], self.locals["dones"]
+        if self.running is None:
+            self.running = [[] for _ in infos]
+        for i, info in enumerate(infos):
+            self.running[i].append((info["base_reward"], rewards[i]))
+            if dones[i]:
+                base, reward = zip(*self.running[i])
+                self.episodes[np.float32(base).tobytes()] = np.array(reward)
+                self.running[i] = []
+        return True
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_recomputed_reward_equals_the_env_reward(algorithm):
+    model = algorithm("CircleSquare-v0", **{**SMALL, "learning_starts": 10_000})
+    recorder = RecordRewards()
+    model.learn(128, callback=recorder)  # no update yet: the networks are those that acted
+    buffer, layout = model.replay_buffer, model.target_layout
+    model.policy.set_training_mode(False)  # acting ran without dropout
+    batch = buffer.sample(32)
+    with torch.no_grad():
+        states = model.policy.backbone(batch.observations)[:, :-1]
+        recomputed = batch.base_rewards - layout.torch_loss(model.policy.prediction_head(states), batch.targets, batch.weights)
+    checked = 0
+    for i in range(len(recomputed)):
+        env_reward = recorder.episodes[batch.base_rewards[i].numpy().astype(np.float32).tobytes()]
+        np.testing.assert_allclose(recomputed[i].numpy(), env_reward, atol=1e-5)
+        checked += 1
+    assert checked == 32
+
+
+def test_predict_with_state_matches_the_batched_backbone():
+    model = AppleCrossQ("CircleSquare-v0", **SMALL)
+    model.policy.set_training_mode(False)
+    env = model.env
+    observation, state = env.reset(), None
+    history, predictions = [], []
+    for _ in range(6):
+        history.append(observation)
+        action, state = model.predict(observation, state, deterministic=True)
+        predictions.append(action["prediction"])
+        observation, *_ = env.step(action)
+    sequences = {key: torch.as_tensor(np.stack([o[key] for o in history], axis=1)) for key in history[0]}
+    with torch.no_grad():
+        batched = model.policy.prediction_head(model.policy.backbone(sequences)).numpy()
+    np.testing.assert_allclose(np.stack(predictions, axis=1), batched, atol=1e-5)
+    # a single (unbatched) observation works as well, and episode_start drops the history
+    single, _ = model.predict({key: value[0] for key, value in history[0].items()}, deterministic=True)
+    assert single["action"].shape == (2,) and single["prediction"].shape == (2,)
+    restarted, _ = model.predict(history[0], state, episode_start=np.ones(2, bool), deterministic=True)
+    np.testing.assert_allclose(restarted["prediction"], predictions[0], atol=1e-5)
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_training_smoke_save_load_and_resume(algorithm, tmp_path):
+    model = algorithm("CircleSquare-v0", schedule_horizon=5000, **SMALL)
+    model.learn(160)
+    assert model.n_critic_updates > 0 and model._n_updates == model.n_critic_updates
+    values = model.logger.name_to_value
+    for name in ("train/critic_loss", "train/actor_loss", "train/prediction_loss", "train/ent_coef", "train/utd"):
+        assert name in values and np.isfinite(values[name]), name
+    assert model.num_timesteps == 160 and model.replay_buffer.size() > 0
+
+    model.save(tmp_path / "model")
+    assert (tmp_path / "model.zip").exists() and not list(tmp_path.glob("*.tmp"))
+    loaded = algorithm.load(tmp_path / "model", env=model.env)
+    for (name, tensor), (_, loaded_tensor) in zip(model.policy.state_dict().items(), loaded.policy.state_dict().items()):
+        torch.testing.assert_close(tensor, loaded_tensor, msg=name)
+    for key in ("step",):
+        original = model.policy.critic_optimizer.state_dict()["state"][0][key]
+        assert loaded.policy.critic_optimizer.state_dict()["state"][0][key] == original
+    observation = model.env.reset()
+    model.policy.set_training_mode(False)
+    loaded.policy.set_training_mode(False)
+    expected, _ = model.predict(observation, deterministic=True)
+    actual, _ = loaded.predict(observation, deterministic=True)
+    np.testing.assert_allclose(actual["action"], expected["action"], atol=1e-6)
+    assert loaded.schedule_horizon == 5000 and loaded.n_critic_updates == model.n_critic_updates
+
+    # resuming keeps the schedule: the UTD continues from where the run stopped
+    loaded.replay_buffer = model.replay_buffer
+    utd_before = loaded.current_utd()
+    loaded.learn(32, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 192 and loaded.current_utd() > utd_before
+    assert loaded.n_critic_updates > model.n_critic_updates
+
+
+def test_replay_buffer_save_load(tmp_path):
+    model = AppleCrossQ("CircleSquare-v0", **SMALL)
+    model.learn(64)
+    model.save_replay_buffer(tmp_path / "buffer")
+    fresh = AppleCrossQ("CircleSquare-v0", **SMALL)
+    fresh.load_replay_buffer(tmp_path / "buffer")
+    assert fresh.replay_buffer.size() == model.replay_buffer.size()
+    torch.testing.assert_close(fresh.replay_buffer.base_rewards, model.replay_buffer.base_rewards)
+
+
+def test_nan_loss_stops_training_with_a_named_error():
+    model = AppleCrossQ("CircleSquare-v0", **SMALL)
+    model.learn(64)
+    model.replay_buffer.base_rewards.fill_(float("nan"))  # a corrupt reward poisons the critic target
+    with pytest.raises(NonFiniteLossError, match="train/critic_loss became nan at env step"):
+        model.learn(64, reset_num_timesteps=False)
+
+
+def test_sparse_env_trains_and_uses_the_weights():
+    model = AppleCrossQ("CircleSquare-sparse-v0", **SMALL)
+    assert model.target_layout.weighted
+    model.learn(96)
+    weights = model.replay_buffer.weights[model.replay_buffer.lengths > 0]
+    assert torch.all(weights[:, -1] == 1) and torch.all(weights[:, :-1] == 0)
+
+
+def test_no_prediction_env_trains():
+    model = AppleCrossQ("CircleSquareHideAndSeekNoPrediction-v0", **SMALL)
+    assert model.target_layout.prediction_dim == 0
+    model.learn(96)
+    assert model.logger.name_to_value["train/prediction_loss"] == 0.0
+
+
+def test_eval_and_checkpoint_callbacks(tmp_path):
+    assert evaluation_env_id("CIFAR10-v0") == "CIFAR10-test-v0"
+    assert evaluation_env_id("CircleSquare-v0") == "CircleSquare-v0"
+    model = AppleCrossQ("CircleSquare-v0", **SMALL)
+    evaluation = AppleEvalCallback("CircleSquare-v0", eval_freq=32, num_episodes=4, n_envs=2, log_path=tmp_path / "e.csv")
+    checkpoint = AtomicCheckpointCallback(32, tmp_path / "ckpt", save_replay_buffer=True)
+    model.learn(64, callback=[evaluation, checkpoint])
+    rows = (tmp_path / "e.csv").read_text().splitlines()
+    assert rows[0].startswith("step,accuracy_final,accuracy_avg") and len(rows) == 3
+    assert 0.0 <= evaluation.last_results["accuracy_final"] <= 1.0
+    assert "accuracy_glance_15" in evaluation.last_results
+    assert (tmp_path / "ckpt.zip").exists() and (tmp_path / "ckpt_replay_buffer.pkl").exists()
+    assert not list(tmp_path.glob("*.tmp"))
+    assert "rollout/accuracy_final" in model.logger.name_to_value or model._episode_num > 0
+
+
+def test_ap_gym_circle_square_trains():
+    ap_gym = pytest.importorskip("ap_gym")
+    import gymnasium as gym
+
+    saved = dict(gym.registry)
+    try:
+        ap_gym.register_envs()  # another test may have restored our registrations over ap_gym's
+        env = ap_gym.make_vec("CircleSquare-v0", num_envs=2)
+        assert type(env.unwrapped).__module__.startswith("ap_gym")
+        model = AppleCrossQ(env, **{key: value for key, value in SMALL.items() if key != "n_envs"})
+        model.learn(96)
+        assert model.n_critic_updates > 0
+    finally:
+        gym.registry.clear()
+        gym.registry.update(saved)

@@ -1,0 +1,138 @@
+"""Pieces of the APPLE algorithms: backbone causality, buffer, schedules, presets, the env adapter."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import apple_envs  # noqa: F401
+from sb3_apple.common.buffers import EpisodeReplayBuffer
+from sb3_apple.common.prediction import TargetLayout
+from sb3_apple.common.presets import get_preset
+from sb3_apple.common.schedules import UpdateAccumulator, learning_rate_factor, linear_ramp
+from sb3_apple.common.torch_layers import Backbone, uses_vision_encoder
+from sb3_apple.common.vec_env import make_active_perception_vec_env
+
+TACTILE_SPACE = gym.spaces.Dict(
+    {
+        "sensor_img": gym.spaces.Box(0, 255, (32, 32, 3), np.uint8),
+        "sensor_pos": gym.spaces.Box(-1, 1, (3,), np.float32),
+        "time_step": gym.spaces.Box(-1, 1, (), np.float32),
+    }
+)
+
+
+def random_sequences(space: gym.spaces.Dict, batch: int, steps: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    space.seed(seed)
+    samples = [[space.sample() for _ in range(steps)] for _ in range(batch)]
+    return {key: torch.as_tensor(np.array([[s[key] for s in row] for row in samples])) for key in space.spaces}
+
+
+@pytest.mark.parametrize("temporal_model", ["transformer", "lstm"])
+@pytest.mark.parametrize("space", ["glimpse", "tactile"])
+def test_backbone_is_causal(temporal_model, space):
+    observation_space = TACTILE_SPACE if space == "tactile" else gym.make("CircleSquare-v0").observation_space
+    backbone = Backbone(observation_space, temporal_model).eval()
+    assert backbone.encoder.has_vision == (space == "tactile")
+    sequences = random_sequences(observation_space, batch=3, steps=9)
+    changed = {key: value.clone() for key, value in sequences.items()}
+    for key, value in changed.items():
+        value[:, 5:] = torch.as_tensor(observation_space[key].sample())  # change o_5 .. o_8
+    with torch.no_grad():
+        states, changed_states = backbone(sequences), backbone(changed)
+    torch.testing.assert_close(states[:, :5], changed_states[:, :5])
+    assert not torch.allclose(states[:, 5:], changed_states[:, 5:])
+
+
+def test_vision_encoder_is_chosen_by_size():
+    assert uses_vision_encoder(TACTILE_SPACE["sensor_img"])
+    assert not uses_vision_encoder(gym.spaces.Box(0, 1, (5, 5, 3), np.float32))  # a 75-pixel glimpse is flattened
+    assert not uses_vision_encoder(TACTILE_SPACE["sensor_pos"])
+
+
+def test_schedules():
+    assert linear_ramp(0.25, 3.5, 0.45, 0.0) == 0.25
+    assert linear_ramp(0.25, 3.5, 0.45, 0.225) == pytest.approx(1.875)
+    assert linear_ramp(0.25, 3.5, 0.45, 0.9) == 3.5
+    assert learning_rate_factor("constant", 0.7) == 1.0
+    assert learning_rate_factor("cosine", 0.075, 0.15) == pytest.approx(0.5)
+    assert learning_rate_factor("cosine", 0.15, 0.15) == pytest.approx(1.0)
+    assert learning_rate_factor("cosine", 0.575, 0.15) == pytest.approx(0.5)
+    assert learning_rate_factor("cosine", 1.0, 0.15) == pytest.approx(0.0)
+    with pytest.raises(ValueError, match="schedule"):
+        learning_rate_factor("step", 0.5)
+    accumulator = UpdateAccumulator()
+    # UTD 0.25 with 4 envs: one update per vector step; UTD 0.3: fractions carry over
+    assert [accumulator.updates_for(4, 0.25) for _ in range(3)] == [1, 1, 1]
+    assert sum(accumulator.updates_for(1, 0.3) for _ in range(10)) == 3
+
+
+def test_presets_follow_the_paper():
+    crossq = get_preset("crossq", has_vision=False)
+    assert (crossq.actor_learning_rate, crossq.critic_learning_rate) == (3e-4, 6e-5)
+    assert (crossq.initial_utd, crossq.final_utd, crossq.utd_ramp_fraction, crossq.batch_size) == (0.25, 3.5, 0.45, 8)
+    sac = get_preset("sac", has_vision=False)
+    assert (sac.initial_utd, sac.final_utd, sac.utd_ramp_fraction, sac.batch_size) == (0.75, 4.0, 0.9, 32)
+    sac_vit = get_preset("sac", has_vision=True)
+    assert (sac_vit.lr_schedule, sac_vit.lr_warmup_fraction, sac_vit.final_utd) == ("cosine", 0.15, 1.5)
+    for preset in (crossq, sac, sac_vit):
+        assert (preset.learning_starts, preset.n_envs, preset.gamma, preset.weight_decay) == (5000, 4, 0.99, 1e-4)
+    assert crossq.override(batch_size=4).batch_size == 4
+    with pytest.raises(TypeError, match="batch_sise"):
+        crossq.override(batch_sise=4)
+
+
+def _tactile_layout() -> TargetLayout:
+    from apple_envs import CrossEntropyLoss
+
+    return TargetLayout(gym.spaces.Box(-np.inf, np.inf, (10,)), gym.spaces.Discrete(10), CrossEntropyLoss(10))
+
+
+def test_episode_buffer_round_trip_and_size():
+    buffer = EpisodeReplayBuffer(4 * 16 * 3, TACTILE_SPACE, 2, _tactile_layout(), 16, n_envs=2)
+    # 32x32x3 images stay uint8: 3072 B per step, plus the final observation of each episode (1/16 more) and < 64 B
+    # of positions, action, reward, target, weight and flags
+    assert buffer.bytes_per_transition() < 3072 * 17 / 16 + 64
+    episodes = [[TACTILE_SPACE.sample() for _ in range(17)] for _ in range(2)]
+    for t in range(16):
+        done = np.full(2, t == 15)
+        buffer.add(
+            observations={key: np.stack([episodes[e][t][key] for e in range(2)]) for key in TACTILE_SPACE.spaces},
+            actions=np.full((2, 2), t / 16, np.float32),
+            base_rewards=np.array([-t, t], np.float32),
+            targets=np.array([3, 7]),
+            weights=np.array([float(t == 15)] * 2, np.float32),
+            terminated=done,
+            dones=done,
+            terminal_observations={e: episodes[e][16] for e in range(2)} if t == 15 else {},
+        )
+    assert buffer.num_episodes == 2 and buffer.size() == 32
+    batch = buffer.sample(16)
+    assert batch.observations["sensor_img"].dtype == torch.uint8
+    assert batch.observations["sensor_img"].shape == (16, 17, 32, 32, 3)
+    for i in range(16):
+        env = 0 if batch.targets[i, 0] == 3 else 1
+        np.testing.assert_array_equal(batch.observations["sensor_img"][i].numpy(), [o["sensor_img"] for o in episodes[env]])
+        assert batch.base_rewards[i, 5] == (-5 if env == 0 else 5)
+    assert batch.terminated[:, -1].all() and not batch.terminated[:, :-1].any()
+    assert batch.mask.all() and batch.weights[:, -1].eq(1).all() and batch.weights[:, :-1].eq(0).all()
+    with pytest.raises(ValueError, match="buffer_size"):
+        EpisodeReplayBuffer(16, TACTILE_SPACE, 2, _tactile_layout(), 16, n_envs=2)
+
+
+def test_adapter_resets_finished_envs_and_reports_targets():
+    env = make_active_perception_vec_env("CircleSquare-sparse-v0", 2)
+    observation = env.reset()
+    for step in range(16):
+        action = {"action": np.zeros((2, 2), np.float32), "prediction": np.zeros((2, 2), np.float32)}
+        observation, reward, dones, infos = env.step(action)
+        assert infos[0]["weight"] == float(step == 15)
+    assert dones.all() and np.all(observation["time_step"] == -1.0)
+    assert infos[0]["terminal_observation"]["time_step"] == 1.0
+    assert infos[0]["episode"]["l"] == 16
+    assert env.target_layout.weighted and env.max_episode_steps == 16
+
+
+def test_plain_env_is_rejected_with_a_clear_error():
+    with pytest.raises(TypeError, match="not an active-perception env.*Dict\\(action=..., prediction=...\\)"):
+        make_active_perception_vec_env("Pendulum-v1", 1)
