@@ -367,9 +367,8 @@ class AppleAlgorithm:
         for _ in range(self.preset.actor_steps_per_round):
             states = policy.backbone(batch.observations)[:, :-1]  # the backbone moved with the step before
             actions, log_prob = policy.sample_action(states)
-            policy.set_critics_training_mode(False)  # BatchRenorm uses its running statistics here
-            q_actor = policy.q_values(flat(states.detach()), flat(actions)).min(dim=0).values.reshape(mask.shape)
-            policy.set_critics_training_mode(True)
+            with policy.frozen_critics():
+                q_actor = policy.q_values(flat(states.detach()), flat(actions)).min(dim=0).values.reshape(mask.shape)
             actor_loss = masked_mean(alpha * log_prob - q_actor, mask)
             weighted_mask = mask * batch.weights
             step_losses = layout.torch_loss(policy.prediction_head(states), batch.targets, batch.weights)
@@ -391,7 +390,7 @@ class AppleAlgorithm:
         # Kept on the device: one host sync per train() call, not one per update. On the CPU a check costs nothing,
         # so a non-finite loss stops training before its gradient reaches the networks.
         if self.device.type == "cpu":
-            self._raise_if_not_finite(name, float(value))
+            self._raise_if_not_finite(name, float(value.detach()))
         self._train_stats.setdefault(name, []).append(value.detach())
 
     def _raise_if_not_finite(self, name: str, value: float) -> None:

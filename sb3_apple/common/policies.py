@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
+from collections.abc import Iterator
 from typing import Any
 
 import gymnasium as gym
@@ -135,8 +137,17 @@ class ApplePolicy(BasePolicy):
         critics = self.critics_target if target else self.critics
         return torch.stack([critic(states, actions) for critic in critics])
 
-    def set_critics_training_mode(self, mode: bool) -> None:
-        self.critics.train(mode)
+    @contextlib.contextmanager
+    def frozen_critics(self) -> Iterator[None]:
+        """Critics in eval mode (normalization by running statistics) and without weight gradients, for the actor
+        loss, which differentiates the Q-value through the action only."""
+        self.critics.train(False)
+        self.critics.requires_grad_(False)
+        try:
+            yield
+        finally:
+            self.critics.requires_grad_(True)
+            self.critics.train(self.training)
 
     # ------------------------------------------------------------------------------------------- SB3 interface
     def forward(self, observations: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:

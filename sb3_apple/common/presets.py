@@ -55,8 +55,8 @@ PRESETS: dict[tuple[str, bool], ApplePreset] = {
     # (algorithm, has_vision)
     ("sac", False): ApplePreset(5e-5, 5e-4, "constant", 0.0, 0.75, 4.0, 0.9, batch_size=32, critic_norm="none"),
     ("sac", True): ApplePreset(5e-4, 5e-5, "cosine", 0.15, 0.25, 1.5, 0.4, batch_size=8, critic_norm="batch_renorm"),
-    ("crossq", False): ApplePreset(3e-4, 6e-5, "constant", 0.0, 0.25, 3.5, 0.45, batch_size=8, critic_norm="batch_renorm"),
-    ("crossq", True): ApplePreset(3e-4, 6e-5, "constant", 0.0, 0.25, 3.5, 0.45, batch_size=8, critic_norm="batch_renorm"),
+    ("crossq", False): ApplePreset(3e-4, 6e-5, "constant", 0.0, 0.25, 3.5, 0.45, batch_size=8, critic_norm="batch_norm"),
+    ("crossq", True): ApplePreset(3e-4, 6e-5, "constant", 0.0, 0.25, 3.5, 0.45, batch_size=8, critic_norm="batch_norm"),
 }
 
 

@@ -12,8 +12,10 @@ import math
 import gymnasium as gym
 import numpy as np
 import torch
+from sb3_contrib.common.torch_layers import BatchRenorm1d
 from torch import nn
 
+CRITIC_NORMS = ("batch_norm", "batch_renorm", "none")
 VIT_MIN_PIXELS = 101  # as the authors' code: smaller images (5x5 glimpses) are flattened instead
 
 
@@ -66,10 +68,9 @@ class ViTEncoder(nn.Module):
         num_patches = (height // patch_size) * (width_px // patch_size)
         self.cls_token = nn.Parameter(torch.zeros(1, 1, width))
         self.position_embedding = nn.Parameter(torch.randn(1, num_patches + 1, width) * 0.02)
-        layer = nn.TransformerEncoderLayer(
-            width, num_heads, dim_feedforward=width, dropout=dropout, batch_first=True, norm_first=True
+        self.blocks = nn.Sequential(
+            *(PreLNBlock(width, num_heads, width, dropout, causal=False) for _ in range(num_layers))
         )
-        self.blocks = nn.TransformerEncoder(layer, num_layers, enable_nested_tensor=False)
         self.output_dim = width
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
@@ -122,8 +123,54 @@ class ObservationEncoder(nn.Module):
         return torch.cat(embeddings, dim=-1)
 
 
+class PreLNBlock(nn.Module):
+    """A pre-LN transformer block on ``scaled_dot_product_attention`` (one fused attention call per block).
+
+    Equivalent to ``nn.TransformerEncoderLayer(norm_first=True, activation="relu")``, with less per-call overhead,
+    which dominates at the small sizes of APPLE's models.
+
+    :param width: Token width.
+    :param num_heads: Attention heads.
+    :param feedforward_dim: Hidden width of the MLP.
+    :param dropout: Dropout on attention weights, the attention output and the MLP.
+    :param causal: Whether a token attends to earlier tokens only.
+    """
+
+    def __init__(self, width: int, num_heads: int, feedforward_dim: int, dropout: float, causal: bool):
+        super().__init__()
+        if width % num_heads != 0:
+            raise ValueError(f"width={width} must be divisible by num_heads={num_heads}.")
+        self.num_heads, self.dropout, self.causal = num_heads, dropout, causal
+        self.attention_norm = nn.LayerNorm(width)
+        self.qkv = nn.Linear(width, 3 * width)
+        self.attention_output = nn.Linear(width, width)
+        self.mlp_norm = nn.LayerNorm(width)
+        self.mlp = nn.Sequential(
+            nn.Linear(width, feedforward_dim),
+            nn.ReLU(),
+            nn.Dropout(dropout),
+            nn.Linear(feedforward_dim, width),
+            nn.Dropout(dropout),
+        )
+        self.output_dropout = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        batch, steps, width = x.shape
+        q, k, v = (
+            self.qkv(self.attention_norm(x))
+            .reshape(batch, steps, 3, self.num_heads, width // self.num_heads)
+            .permute(2, 0, 3, 1, 4)
+        )
+        attended = nn.functional.scaled_dot_product_attention(
+            q, k, v, dropout_p=self.dropout if self.training else 0.0, is_causal=self.causal
+        )
+        attended = attended.transpose(1, 2).reshape(batch, steps, width)
+        x = x + self.output_dropout(self.attention_output(attended))
+        return x + self.mlp(self.mlp_norm(x))
+
+
 class CausalTransformer(nn.Module):
-    """A causal transformer over the steps of an episode (pre-LN blocks on ``scaled_dot_product_attention``).
+    """A causal transformer over the steps of an episode (:class:`PreLNBlock`).
 
     :param input_dim: Width of the per-step embeddings.
     :param model_dim: Width of the model; inputs are mapped to it and scaled by ``sqrt(model_dim)``.
@@ -146,10 +193,9 @@ class CausalTransformer(nn.Module):
         self.model_dim = model_dim
         self.input_projection = nn.Linear(input_dim, model_dim)
         self.input_dropout = nn.Dropout(dropout)
-        layer = nn.TransformerEncoderLayer(
-            model_dim, num_heads, feedforward_dim, dropout, batch_first=True, norm_first=True
+        self.blocks = nn.Sequential(
+            *(PreLNBlock(model_dim, num_heads, feedforward_dim, dropout, causal=True) for _ in range(num_layers))
         )
-        self.blocks = nn.TransformerEncoder(layer, num_layers, enable_nested_tensor=False)
         self.output_dim = model_dim
 
     def forward(self, embeddings: torch.Tensor) -> torch.Tensor:
@@ -158,8 +204,7 @@ class CausalTransformer(nn.Module):
         positions = torch.arange(steps, device=embeddings.device)
         x = self.input_projection(embeddings) * math.sqrt(self.model_dim)
         x = self.input_dropout(x + sinusoidal_encoding(positions, self.model_dim))
-        causal_mask = nn.Transformer.generate_square_subsequent_mask(steps, device=embeddings.device)
-        return self.blocks(x, mask=causal_mask, is_causal=True)
+        return self.blocks(x)
 
 
 class LSTMTemporalModel(nn.Module):
@@ -218,7 +263,8 @@ class QNetwork(nn.Module):
     :param state_dim: Width of ``h``.
     :param action_dim: Width of ``a``.
     :param hidden_dim: Width of the hidden layers.
-    :param norm: ``"batch_renorm"`` (sb3-contrib's BatchRenorm1d, running-average momentum 0.01) or ``"none"``.
+    :param norm: ``"batch_norm"`` (torch's, running-average decay 0.99), ``"batch_renorm"`` (sb3-contrib's
+        BatchRenorm1d, the same decay) or ``"none"``.
     :param renorm_warmup_steps: Steps during which BatchRenorm behaves as BatchNorm.
     """
 
@@ -227,19 +273,19 @@ class QNetwork(nn.Module):
         state_dim: int,
         action_dim: int,
         hidden_dim: int = 256,
-        norm: str = "batch_renorm",
+        norm: str = "batch_norm",
         renorm_warmup_steps: int = 100_000,
     ):
         super().__init__()
-        if norm not in ("batch_renorm", "none"):
-            raise ValueError(f"norm must be 'batch_renorm' or 'none', got {norm!r}.")
+        if norm not in CRITIC_NORMS:
+            raise ValueError(f"norm must be one of {CRITIC_NORMS}, got {norm!r}.")
 
         def make_norm(width: int) -> nn.Module:
-            if norm == "none":
-                return nn.Identity()
-            from sb3_contrib.common.torch_layers import BatchRenorm1d
-
-            return BatchRenorm1d(width, momentum=0.01, warmup_steps=renorm_warmup_steps)
+            if norm == "batch_norm":  # torch's momentum 0.01 is a running-average decay of 0.99
+                return nn.BatchNorm1d(width, momentum=0.01)
+            if norm == "batch_renorm":
+                return BatchRenorm1d(width, momentum=0.01, warmup_steps=renorm_warmup_steps)
+            return nn.Identity()
 
         self.input_dim = state_dim + action_dim
         self.hidden_dim = hidden_dim
