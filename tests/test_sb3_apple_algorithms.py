@@ -173,3 +173,16 @@ def test_ap_gym_circle_square_trains():
     finally:
         gym.registry.clear()
         gym.registry.update(saved)
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_vision_preset_trains_on_images(algorithm):
+    from apple_envs.testing import RandomImageVectorEnv
+
+    small = {key: value for key, value in SMALL.items() if key != "n_envs"}
+    model = algorithm(RandomImageVectorEnv(2), schedule_horizon=100_000, buffer_size=4096, **small)
+    assert model.policy.backbone.encoder.has_vision
+    assert model.preset.critic_norm == ("batch_renorm" if algorithm is AppleSAC else "batch_norm")
+    assert model.preset.lr_schedule == ("cosine" if algorithm is AppleSAC else "constant")
+    model.learn(96)
+    assert model.n_critic_updates > 0 and model.replay_buffer.observations["sensor_img"].dtype == torch.uint8

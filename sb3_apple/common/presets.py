@@ -7,7 +7,8 @@ Where the paper and the authors' configuration differ, we follow the configurati
 
 - AppleCrossQ uses its vision-encoder hyperparameters everywhere, as the paper's text and the authors' configs do
   (the table's "no vis.-enc." column for CrossQ is not what any published run used).
-- The critic of SAC without a vision encoder has no normalization; SAC-ViT and CrossQ use BatchRenorm.
+- The critic of SAC without a vision encoder has no normalization, SAC-ViT uses BatchRenorm and CrossQ BatchNorm
+  (running-average decay 0.99), as the authors' configs set them.
 - Batch sizes count whole episodes: 8 (32 for SAC without a vision encoder).
 """
 

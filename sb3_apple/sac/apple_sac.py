@@ -94,7 +94,7 @@ class AppleSAC(AppleAlgorithm, SAC):
 
     def _after_critic_step(self) -> None:
         polyak_update(self._online_parameters, self._target_parameters, self.tau)
-        polyak_update(self._online_buffers, self._target_buffers, 1.0)
+        torch._foreach_copy_(self._target_buffers, self._online_buffers)
 
     def _excluded_save_params(self) -> list[str]:
         return [

@@ -1,0 +1,90 @@
+"""Gradient updates per second and env steps per second of AppleCrossQ and AppleSAC.
+
+    python benchmarks/update_throughput.py                 # CPU, and CUDA when available
+    python benchmarks/update_throughput.py --threads 2 --devices cpu
+
+"updates/s" counts critic updates (one per unit of UTD), each followed on average by one actor/prediction/
+temperature step (two after every second critic update), as the authors' code counts them. Inputs:
+
+- glimpse: CircleSquare-v0 (5x5 glimpse, no vision encoder), batch = the preset's episodes x 17 steps;
+- tactile: a 32x32x3 uint8 image + a 3-d position per step (the TactileMNIST observation) with 10 classes, so the
+  ViT encoder runs; the images are random, since only their shape matters for speed.
+
+"env steps/s" is a full learn() loop at the preset's final UTD (CrossQ 3.5, SAC 4.0/1.5), env stepping included.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+import torch
+
+from apple_envs.testing import RandomImageVectorEnv
+from sb3_apple import AppleCrossQ, AppleSAC
+
+ALGORITHMS = {"crossq": AppleCrossQ, "sac": AppleSAC}
+
+
+def make_env(kind: str) -> Any:
+    return "CircleSquare-v0" if kind == "glimpse" else RandomImageVectorEnv(4)
+
+
+def updates_per_second(algorithm: type, kind: str, device: str, seconds: float) -> tuple[float, int, float]:
+    model = algorithm(make_env(kind), learning_starts=160, device=device, seed=0, buffer_size=20_000)
+    model.learn(256)
+    batch = model.replay_buffer.sample(model.batch_size)
+    model.policy.set_training_mode(True)
+    for _ in range(10):  # warm-up (allocator, kernels)
+        model._update(batch)
+    if device == "cuda":
+        torch.cuda.synchronize()
+    count, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        for _ in range(10):
+            model._update(batch)
+        count += 10
+        if device == "cuda":
+            torch.cuda.synchronize()
+    model._train_stats = {}
+    return count / (time.perf_counter() - start), model.batch_size, model.replay_buffer.bytes_per_transition()
+
+
+def env_steps_per_second(algorithm: type, kind: str, device: str, steps: int) -> tuple[float, float]:
+    probe = algorithm(make_env(kind), device=device)
+    final_utd = probe.preset.final_utd
+    model = algorithm(
+        make_env(kind), learning_starts=160, initial_utd=final_utd, device=device, seed=0, buffer_size=20_000
+    )
+    model.learn(160)  # fill the buffer past learning_starts
+    start = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    return steps / (time.perf_counter() - start), final_utd
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--devices", nargs="+", default=["cpu", "cuda"] if torch.cuda.is_available() else ["cpu"])
+    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    parser.add_argument("--seconds", type=float, default=10.0, help="measuring time per update benchmark")
+    parser.add_argument("--env-steps", type=int, default=400, help="env steps of the learn() benchmark")
+    parser.add_argument("--algorithms", nargs="+", default=list(ALGORITHMS), choices=list(ALGORITHMS))
+    parser.add_argument("--inputs", nargs="+", default=["glimpse", "tactile"], choices=["glimpse", "tactile"])
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {args.threads} CPU threads")
+    print(f"{'algorithm':<10} {'input':<8} {'device':<6} {'batch':>9} {'updates/s':>10} {'env steps/s':>12} "
+          f"{'(UTD)':>6} {'B/transition':>13}")
+    for device in args.devices:
+        for name in args.algorithms:
+            for kind in args.inputs:
+                algorithm = ALGORITHMS[name]
+                rate, batch_size, bytes_per_transition = updates_per_second(algorithm, kind, device, args.seconds)
+                env_rate, utd = env_steps_per_second(algorithm, kind, device, args.env_steps)
+                print(f"{name:<10} {kind:<8} {device:<6} {f'{batch_size}x17':>9} {rate:>10.1f} {env_rate:>12.1f} "
+                      f"{utd:>6.2f} {bytes_per_transition:>13.0f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
