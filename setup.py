@@ -33,6 +33,7 @@ setup(
         "tensorboard>=2.22",
         "scikit-learn>=1.9",
         "tqdm>=4.70",
+        "rich>=15.0",  # with tqdm: SB3's progress bar
     ],
     extras_require={
         "test": ["pytest>=9.2"],

@@ -158,7 +158,27 @@ class ActivePerceptionEnv(BaseActivePerceptionEnv, ABC):
         return observation, float(base_reward - loss), terminated, truncated, info
 
 
-class ActivePerceptionVectorEnv(gym.vector.VectorEnv, ABC):
+class VectorProtocolSpaces:
+    """The protocol's space properties of a batched env, read off its (single) action spaces."""
+
+    @property
+    def single_inner_action_space(self) -> gym.Space:
+        return self.single_action_space.inner_action_space
+
+    @property
+    def single_prediction_space(self) -> gym.Space:
+        return self.single_action_space.prediction_space
+
+    @property
+    def inner_action_space(self) -> gym.Space:
+        return self.action_space.inner_action_space
+
+    @property
+    def prediction_space(self) -> gym.Space:
+        return self.action_space.prediction_space
+
+
+class ActivePerceptionVectorEnv(VectorProtocolSpaces, gym.vector.VectorEnv, ABC):
     """A batched active-perception env with gymnasium's NEXT_STEP autoreset.
 
     Every sub-env draws its randomness from its own generator, seeded with ``seed + i`` (or ``seed[i]``), exactly as
@@ -200,22 +220,6 @@ class ActivePerceptionVectorEnv(gym.vector.VectorEnv, ABC):
         self.loss_fn = loss_fn
         self.env_rngs: list[np.random.Generator] | None = None
         self._needs_reset = np.zeros(num_envs, dtype=bool)
-
-    @property
-    def single_inner_action_space(self) -> gym.Space:
-        return self.single_action_space.inner_action_space
-
-    @property
-    def single_prediction_space(self) -> gym.Space:
-        return self.single_action_space.prediction_space
-
-    @property
-    def inner_action_space(self) -> gym.Space:
-        return self.action_space.inner_action_space
-
-    @property
-    def prediction_space(self) -> gym.Space:
-        return self.action_space.prediction_space
 
     # ----------------------------------------------------------------------------------------------- subclass hooks
     @abstractmethod

@@ -8,11 +8,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector.utils import batch_space
 
-from apple_envs.core import ActivePerceptionVectorEnv
+from apple_envs.core import ActivePerceptionVectorEnv, VectorProtocolSpaces
 from apple_envs.losses import WeightedLoss
 
 
-class SparseLabelVectorWrapper(gym.vector.VectorWrapper):
+class SparseLabelVectorWrapper(VectorProtocolSpaces, gym.vector.VectorWrapper):
     """The ``-sparse`` variant of a task: the loss weight ``w_t`` is 0 except at the last step of an episode.
 
     As in ap_gym, the target becomes ``{"target": <label>, "weight": w_t}`` and the loss a :class:`WeightedLoss`, so
@@ -32,22 +32,6 @@ class SparseLabelVectorWrapper(gym.vector.VectorWrapper):
         )
         self.prediction_target_space = batch_space(self.single_prediction_target_space, env.num_envs)
         self.loss_fn = WeightedLoss(env.loss_fn)
-
-    @property
-    def single_inner_action_space(self) -> gym.Space:
-        return self.env.single_inner_action_space
-
-    @property
-    def single_prediction_space(self) -> gym.Space:
-        return self.env.single_prediction_space
-
-    @property
-    def inner_action_space(self) -> gym.Space:
-        return self.env.inner_action_space
-
-    @property
-    def prediction_space(self) -> gym.Space:
-        return self.env.prediction_space
 
     def step(self, action: dict[str, Any]) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict]:
         observation, _, terminated, truncated, info = self.env.step(action)

@@ -20,6 +20,7 @@ from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
+from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
 from sb3_apple.common.presets import ApplePreset, get_preset
 from sb3_apple.common.schedules import UpdateAccumulator, learning_rate_factor, linear_ramp
 from sb3_apple.common.torch_layers import uses_vision_encoder
@@ -41,11 +42,60 @@ class NonFiniteLossError(FloatingPointError):
 
 
 class AppleAlgorithm:
-    """Mixin placed before SB3's ``SAC`` or sb3-contrib's ``CrossQ`` in the bases of an APPLE algorithm."""
+    __doc__ = "Mixin placed before SB3's ``SAC`` or sb3-contrib's ``CrossQ`` in the bases of an APPLE algorithm.\n" + (
+        APPLE_PARAMETERS_DOC
+    )
 
     algorithm_name: str  # preset family: "sac" or "crossq"
-    policy_class_for_apple: type
+    apple_policy_class: type
     use_target_networks: bool
+
+    def __init__(
+        self,
+        env: Any,
+        n_envs: int | None = None,
+        env_kwargs: dict[str, Any] | None = None,
+        schedule_horizon: int | None = None,
+        temporal_model: str = "transformer",
+        buffer_size: int | None = None,
+        transformer_kwargs: dict[str, Any] | None = None,
+        vit_kwargs: dict[str, Any] | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: torch.device | str = "auto",
+        _init_setup_model: bool = True,
+        policy: Any = None,  # given by SB3's load(); the policy class is fixed
+        **preset_overrides: Any,
+    ):
+        vec_env, preset = self._resolve(env, n_envs, env_kwargs, preset_overrides)
+        self._init_apple_state(preset, temporal_model, schedule_horizon, transformer_kwargs, vit_kwargs)
+        self.buffer_size_override = buffer_size
+        super().__init__(
+            policy=self.apple_policy_class,
+            env=vec_env,
+            learning_rate=preset.actor_learning_rate,
+            buffer_size=buffer_size or 1,
+            learning_starts=preset.learning_starts,
+            batch_size=preset.batch_size,
+            gamma=preset.gamma,
+            train_freq=1,
+            gradient_steps=-1,  # train() receives the new env transitions and applies the UTD schedule
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+            **self._base_algorithm_kwargs(preset),
+        )
+        if _init_setup_model:
+            self._setup_model()
+
+    def _base_algorithm_kwargs(self, preset: ApplePreset) -> dict[str, Any]:
+        """Constructor arguments that only the SB3 base class of this algorithm takes."""
+        return {}
 
     # ------------------------------------------------------------------------------------------------ construction
     def _resolve(

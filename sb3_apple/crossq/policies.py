@@ -1,4 +1,4 @@
-"""Policy of AppleCrossQ: the shared APPLE policy without target networks, BatchRenorm in the critics."""
+"""Policy of AppleCrossQ: the shared APPLE policy without target networks, BatchNorm in the critics."""
 
 from typing import Any
 
@@ -8,5 +8,5 @@ from sb3_apple.common.policies import ApplePolicy
 class AppleCrossQPolicy(ApplePolicy):
     """:class:`ApplePolicy` without target networks (see its parameters)."""
 
-    def __init__(self, *args: Any, use_target_networks: bool = False, critic_norm: str = "batch_renorm", **kwargs: Any):
+    def __init__(self, *args: Any, use_target_networks: bool = False, critic_norm: str = "batch_norm", **kwargs: Any):
         super().__init__(*args, use_target_networks=use_target_networks, critic_norm=critic_norm, **kwargs)

@@ -11,6 +11,7 @@ from stable_baselines3.common.utils import polyak_update
 from sb3_apple.common.algorithm import AppleAlgorithm
 from sb3_apple.common.buffers import EpisodeBatch
 from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
+from sb3_apple.common.presets import ApplePreset
 from sb3_apple.sac.policies import AppleSACPolicy
 
 
@@ -25,49 +26,10 @@ class AppleSAC(AppleAlgorithm, SAC):
 
     algorithm_name = "sac"
     use_target_networks = True
+    apple_policy_class = AppleSACPolicy
 
-    def __init__(
-        self,
-        env: Any,
-        n_envs: int | None = None,
-        env_kwargs: dict[str, Any] | None = None,
-        schedule_horizon: int | None = None,
-        temporal_model: str = "transformer",
-        buffer_size: int | None = None,
-        transformer_kwargs: dict[str, Any] | None = None,
-        vit_kwargs: dict[str, Any] | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
-        tensorboard_log: str | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: torch.device | str = "auto",
-        _init_setup_model: bool = True,
-        policy: Any = None,  # given by SB3's load(); the policy class is fixed
-        **preset_overrides: Any,
-    ):
-        vec_env, preset = self._resolve(env, n_envs, env_kwargs, preset_overrides)
-        self._init_apple_state(preset, temporal_model, schedule_horizon, transformer_kwargs, vit_kwargs)
-        self.buffer_size_override = buffer_size
-        super().__init__(
-            policy=AppleSACPolicy,
-            env=vec_env,
-            learning_rate=preset.actor_learning_rate,
-            buffer_size=buffer_size or 1,
-            learning_starts=preset.learning_starts,
-            batch_size=preset.batch_size,
-            tau=preset.tau,
-            gamma=preset.gamma,
-            train_freq=1,
-            gradient_steps=-1,  # train() receives the new env transitions and applies the UTD schedule
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=False,
-        )
-        if _init_setup_model:
-            self._setup_model()
+    def _base_algorithm_kwargs(self, preset: ApplePreset) -> dict[str, Any]:
+        return {"tau": preset.tau}
 
     def _setup_model(self) -> None:
         super()._setup_model()
@@ -94,7 +56,8 @@ class AppleSAC(AppleAlgorithm, SAC):
 
     def _after_critic_step(self) -> None:
         polyak_update(self._online_parameters, self._target_parameters, self.tau)
-        torch._foreach_copy_(self._target_buffers, self._online_buffers)
+        for target, online in zip(self._target_buffers, self._online_buffers):
+            target.copy_(online)
 
     def _excluded_save_params(self) -> list[str]:
         return [
