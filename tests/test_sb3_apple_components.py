@@ -136,3 +136,19 @@ def test_adapter_resets_finished_envs_and_reports_targets():
 def test_plain_env_is_rejected_with_a_clear_error():
     with pytest.raises(TypeError, match="not an active-perception env.*Dict\\(action=..., prediction=...\\)"):
         make_active_perception_vec_env("Pendulum-v1", 1)
+
+
+def test_adapter_accepts_single_envs_and_sb3_dummy_vec_envs():
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    single = make_active_perception_vec_env(gym.make("CircleSquare-v0"))
+    dummy = make_active_perception_vec_env(DummyVecEnv([lambda: gym.make("CircleSquare-v0")] * 2))
+    for env in (single, dummy):
+        assert env.max_episode_steps == 16 and env.action_space.shape == (2,)
+        env.reset()
+        n = env.num_envs
+        _, _, _, infos = env.step({"action": np.zeros((n, 2), np.float32), "prediction": np.zeros((n, 2), np.float32)})
+        assert set(infos[0]) >= {"base_reward", "target", "weight", "metrics"}
+    assert dummy.num_envs == 2
+    with pytest.raises(TypeError, match="other processes"):
+        make_active_perception_vec_env(SubprocVecEnv.__new__(SubprocVecEnv))

@@ -7,7 +7,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_apple.common.prediction import TargetLayout
 
@@ -36,8 +36,9 @@ def _max_episode_steps(env: Any) -> int | None:
             continue
     if isinstance(env, gym.vector.SyncVectorEnv):
         return _max_episode_steps(env.envs[0])
-    if hasattr(env, "vector_env"):
-        return _max_episode_steps(env.vector_env)
+    vector_env = getattr(getattr(env, "unwrapped", env), "vector_env", None)  # our single-env view
+    if vector_env is not None:
+        return _max_episode_steps(vector_env)
     return None
 
 
@@ -166,7 +167,8 @@ class ActivePerceptionVecEnv(VecEnv):
 def make_active_perception_vec_env(
     env: str | gym.Env | gym.vector.VectorEnv | VecEnv, n_envs: int = 4, env_kwargs: dict | None = None
 ) -> ActivePerceptionVecEnv:
-    """Build the SB3 VecEnv of an env id (batched through ``gym.make_vec``), a gymnasium env or a vector env."""
+    """Build the SB3 VecEnv of an env id (batched through ``gym.make_vec``), a gymnasium env, a gymnasium vector env or
+    an SB3 ``DummyVecEnv`` of active-perception envs."""
     if isinstance(env, ActivePerceptionVecEnv):
         return env
     if isinstance(env, str):
@@ -177,9 +179,16 @@ def make_active_perception_vec_env(
         return ActivePerceptionVecEnv(env)
     if isinstance(env, gym.Env):
         return ActivePerceptionVecEnv(gym.vector.SyncVectorEnv([lambda: env]), _max_episode_steps(env))
+    if isinstance(env, DummyVecEnv):
+        # Its sub-envs step in this process, so they can be batched as a gymnasium vector env with the same envs.
+        sub_envs = list(env.envs)
+        return ActivePerceptionVecEnv(
+            gym.vector.SyncVectorEnv([lambda e=e: e for e in sub_envs]), _max_episode_steps(sub_envs[0])
+        )
     if isinstance(env, VecEnv):
         raise TypeError(
-            "An SB3 VecEnv of active-perception envs cannot carry the dict actions {'action', 'prediction'}; pass "
-            "the env id, the gymnasium env or a gymnasium vector env instead."
+            f"{type(env).__name__} keeps its envs in other processes, where the dict actions {{'action', "
+            "'prediction'}} and the loss_fn cannot reach them; pass a DummyVecEnv, a gymnasium vector env (e.g. "
+            "gym.make_vec(..., vectorization_mode='async')) or the env id instead."
         )
     raise TypeError(f"Expected an env id, a gymnasium env or vector env, got {type(env).__name__}.")
