@@ -286,6 +286,7 @@ class AppleAlgorithm:
         rows = np.arange(num_envs)
         for key, value in observation.items():
             state["observations"][key][rows, lengths] = value
+        self.policy.set_training_mode(False)  # as SB3's predict: no dropout, normalization by running statistics
         with torch.no_grad():
             sequences = {
                 key: torch.as_tensor(value, device=self.device) for key, value in state["observations"].items()
@@ -305,7 +306,6 @@ class AppleAlgorithm:
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
     ) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        self.policy.set_training_mode(False)
         full_action, self._rollout_state = self.predict(self._last_obs, self._rollout_state)
         scaled_action = self.policy.scale_action(full_action["action"])
         if self.num_timesteps < learning_starts:
