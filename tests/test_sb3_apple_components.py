@@ -76,7 +76,7 @@ def test_presets_follow_the_paper():
     sac_vit = get_preset("sac", has_vision=True)
     assert (sac_vit.lr_schedule, sac_vit.lr_warmup_fraction, sac_vit.final_utd) == ("cosine", 0.15, 1.5)
     for preset in (crossq, sac, sac_vit):
-        assert (preset.learning_starts, preset.n_envs, preset.gamma, preset.weight_decay) == (5000, 4, 0.99, 1e-4)
+        assert (preset.learning_starts, preset.gamma, preset.weight_decay) == (5000, 0.99, 1e-4)
     assert crossq.override(batch_size=4).batch_size == 4
     with pytest.raises(TypeError, match="batch_sise"):
         crossq.override(batch_sise=4)

@@ -21,7 +21,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
 from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
-from sb3_apple.common.presets import ApplePreset, get_preset
+from sb3_apple.common.presets import DEFAULT_N_ENVS, ApplePreset, get_preset
 from sb3_apple.common.schedules import UpdateAccumulator, learning_rate_factor, linear_ramp
 from sb3_apple.common.torch_layers import uses_vision_encoder
 from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env
@@ -108,14 +108,9 @@ class AppleAlgorithm:
         """Adapt the env and pick the preset by its observations (overridden by keyword)."""
         if env is None:  # loading: the preset travels in the saved data
             return None, get_preset(self.algorithm_name, False).override(**preset_overrides)
-        probe_envs = n_envs or 4
-        vec_env = make_active_perception_vec_env(env, probe_envs, env_kwargs)
+        vec_env = make_active_perception_vec_env(env, n_envs or DEFAULT_N_ENVS, env_kwargs)
         preset = get_preset(self.algorithm_name, observation_has_vision(vec_env.observation_space))
-        preset = preset.override(**preset_overrides)
-        if n_envs is None and isinstance(env, str) and preset.n_envs != vec_env.num_envs:
-            vec_env.close()
-            vec_env = make_active_perception_vec_env(env, preset.n_envs, env_kwargs)
-        return vec_env, preset
+        return vec_env, preset.override(**preset_overrides)
 
     def _init_apple_state(
         self,

@@ -10,12 +10,16 @@ Where the paper and the authors' configuration differ, we follow the configurati
 - The critic of SAC without a vision encoder has no normalization, SAC-ViT uses BatchRenorm and CrossQ BatchNorm
   (running-average decay 0.99), as the authors' configs set them.
 - Batch sizes count whole episodes: 8 (32 for SAC without a vision encoder).
+
+Training runs on ``DEFAULT_N_ENVS`` parallel envs, as the paper's experiments do.
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
+
+DEFAULT_N_ENVS = 4
 
 
 @dataclass(frozen=True)
@@ -32,7 +36,6 @@ class ApplePreset:
     batch_size: int  # episodes per update
     critic_norm: str  # "batch_renorm" or "none"
     learning_starts: int = 5000
-    n_envs: int = 4
     gamma: float = 0.99
     tau: float = 0.005
     weight_decay: float = 1e-4
