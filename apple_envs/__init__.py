@@ -16,7 +16,7 @@ from apple_envs.core import (
 )
 from apple_envs.losses import CrossEntropyLoss, LossFn, MSELoss, WeightedLoss, ZeroLoss
 from apple_envs.registration import all_env_ids, register_envs
-from apple_envs.wrappers import SparseLabelVectorWrapper
+from apple_envs.wrappers import ActivePerceptionWrapper, SparseLabelVectorWrapper
 
 __version__ = "0.1.0"
 
@@ -26,6 +26,7 @@ __all__ = [
     "ActivePerceptionActionSpace",
     "ActivePerceptionEnv",
     "ActivePerceptionVectorEnv",
+    "ActivePerceptionWrapper",
     "BaseActivePerceptionEnv",
     "CrossEntropyLoss",
     "LossFn",

@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector.utils import batch_space
 
-from apple_envs.core import ActivePerceptionVectorEnv, VectorProtocolSpaces
-from apple_envs.losses import WeightedLoss
+from apple_envs.core import (
+    ActivePerceptionActionSpace,
+    ActivePerceptionVectorEnv,
+    VectorProtocolSpaces,
+    empty_prediction_space,
+    validate_action,
+)
+from apple_envs.losses import LossFn, WeightedLoss, ZeroLoss
 
 
 class SparseLabelVectorWrapper(VectorProtocolSpaces, gym.vector.VectorWrapper):
@@ -44,3 +51,89 @@ class SparseLabelVectorWrapper(VectorProtocolSpaces, gym.vector.VectorWrapper):
         }
         reward = info["base_reward"] - info["prediction"]["loss"]
         return observation, reward, terminated, truncated, info
+
+
+class ActivePerceptionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Give any gymnasium env the active-perception protocol, so that AppleSAC/AppleCrossQ train it with their memory.
+
+    Without ``target_fn`` the prediction is empty and the loss 0: the algorithms become a recurrent (transformer or
+    LSTM) SAC/CrossQ for partially observed tasks. With ``target_fn``, the label it reads from the env at each step is
+    scored by ``loss_fn``.
+
+    The observation becomes a Dict: the env's own (its keys if it is a Dict, else ``observation``) plus ``time_step``
+    ``2 t / T - 1`` with ``T = max_episode_steps``. Rewards, termination and truncation are the env's; the reward
+    gains the term ``-loss``.
+
+    :param env: The env; it needs a step limit (``max_episode_steps`` or its spec's).
+    :param target_fn: ``target_fn(env)`` returns the label of the current step; ``None`` for no prediction.
+    :param prediction_space: The prediction's Box (needed with ``target_fn``).
+    :param prediction_target_space: The space of the labels (needed with ``target_fn``).
+    :param loss_fn: The loss of a prediction against a label (needed with ``target_fn``).
+    :param max_episode_steps: The step limit ``T``; default: ``env.spec.max_episode_steps``.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        target_fn: Callable[[gym.Env], Any] | None = None,
+        prediction_space: gym.spaces.Box | None = None,
+        prediction_target_space: gym.Space | None = None,
+        loss_fn: LossFn | None = None,
+        max_episode_steps: int | None = None,
+    ):
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            target_fn=target_fn,
+            prediction_space=prediction_space,
+            prediction_target_space=prediction_target_space,
+            loss_fn=loss_fn,
+            max_episode_steps=max_episode_steps,
+        )
+        super().__init__(env)
+        if target_fn is not None and None in (prediction_space, prediction_target_space, loss_fn):
+            raise ValueError("With a target_fn, pass its prediction_space, prediction_target_space and loss_fn too.")
+        self.step_limit = max_episode_steps or (env.spec.max_episode_steps if env.spec else None)
+        if not self.step_limit:
+            raise ValueError(f"{env} has no step limit; pass max_episode_steps=... (time_step needs it).")
+        self.target_fn = target_fn
+        self.action_space = ActivePerceptionActionSpace(
+            env.action_space, prediction_space if target_fn is not None else empty_prediction_space()
+        )
+        self.prediction_target_space = prediction_target_space if target_fn is not None else empty_prediction_space()
+        self.loss_fn = loss_fn if target_fn is not None else ZeroLoss()
+        inner = env.observation_space
+        spaces = dict(inner.spaces) if isinstance(inner, gym.spaces.Dict) else {"observation": inner}
+        if "time_step" in spaces:
+            raise ValueError(f"{env} already observes a 'time_step'; it needs no ActivePerceptionWrapper.")
+        self.observation_space = gym.spaces.Dict({**spaces, "time_step": gym.spaces.Box(-1.0, 1.0, (), np.float32)})
+        self._time_step = 0
+
+    @property
+    def inner_action_space(self) -> gym.Space:
+        return self.action_space.inner_action_space
+
+    @property
+    def prediction_space(self) -> gym.Space:
+        return self.action_space.prediction_space
+
+    def _observation(self, observation: Any) -> dict[str, Any]:
+        observation = dict(observation) if isinstance(observation, Mapping) else {"observation": observation}
+        observation["time_step"] = np.array(2.0 * self._time_step / self.step_limit - 1.0, dtype=np.float32)
+        return observation
+
+    def _target(self) -> Any:
+        return self.target_fn(self.env) if self.target_fn is not None else np.zeros(0, np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
+        observation, info = self.env.reset(seed=seed, options=options)
+        self._time_step = 0
+        return self._observation(observation), info
+
+    def step(self, action: dict[str, Any]) -> tuple[dict, float, bool, bool, dict]:
+        inner_action, prediction = validate_action(action, self.action_space)
+        target = self._target()  # the label of the step the prediction was made in
+        observation, base_reward, terminated, truncated, info = self.env.step(inner_action)
+        self._time_step += 1
+        loss, metrics = self.loss_fn.numpy_loss_and_metrics(prediction, target)
+        info = {**info, "base_reward": float(base_reward), "prediction": {"target": target, "loss": loss, "metrics": metrics}}
+        return self._observation(observation), float(base_reward - loss), terminated, truncated, info

@@ -212,3 +212,35 @@ def test_reset_mask_resets_only_the_masked_envs():
     np.testing.assert_array_equal(after["time_step"][mask], -1.0)
     np.testing.assert_array_equal(after["time_step"][~mask], observation["time_step"][~mask])
     np.testing.assert_array_equal(after["glimpse"][~mask], observation["glimpse"][~mask])
+
+
+def test_active_perception_wrapper_gives_a_plain_env_the_protocol():
+    from gymnasium.wrappers import TransformObservation
+
+    from apple_envs import ActivePerceptionWrapper, CrossEntropyLoss
+
+    pendulum = gym.make("Pendulum-v1")
+    masked = TransformObservation(pendulum, lambda o: o[:2], gym.spaces.Box(-1.0, 1.0, (2,), np.float32))
+    env = ActivePerceptionWrapper(masked)
+    check_env(env, skip_render_check=True)
+    observation, _ = env.reset(seed=0)
+    assert set(observation) == {"observation", "time_step"} and observation["time_step"] == -1.0
+    observation, reward, _, truncated, info = env.step({"action": np.array([0.5], np.float32), "prediction": ()})
+    assert reward == info["base_reward"] and info["prediction"]["loss"] == 0.0
+    assert observation["time_step"] == pytest.approx(2 / 200 - 1)
+    assert not has_prediction(env.prediction_space)
+
+    # with a label: "is the pendulum in the upper half?", read from the underlying state
+    labelled = ActivePerceptionWrapper(
+        gym.make("Pendulum-v1"),
+        target_fn=lambda e: np.int64(np.cos(e.unwrapped.state[0]) > 0),
+        prediction_space=gym.spaces.Box(-np.inf, np.inf, (2,), np.float32),
+        prediction_target_space=gym.spaces.Discrete(2),
+        loss_fn=CrossEntropyLoss(2),
+    )
+    labelled.reset(seed=0)
+    _, reward, _, _, info = labelled.step({"action": np.zeros(1, np.float32), "prediction": np.array([5.0, -5.0])})
+    assert reward == pytest.approx(info["base_reward"] - info["prediction"]["loss"])
+    assert info["prediction"]["metrics"]["accuracy"] == float(info["prediction"]["target"] == 0)
+    with pytest.raises(ValueError, match="prediction_space"):
+        ActivePerceptionWrapper(gym.make("Pendulum-v1"), target_fn=lambda e: 0)

@@ -186,3 +186,21 @@ def test_vision_preset_trains_on_images(algorithm):
     assert model.preset.lr_schedule == ("cosine" if algorithm is AppleSAC else "constant")
     model.learn(96)
     assert model.n_critic_updates > 0 and model.replay_buffer.observations["sensor_img"].dtype == torch.uint8
+
+
+def test_memory_crossq_trains_a_plain_pomdp_through_the_wrapper():
+    import gymnasium as gym
+    from gymnasium.wrappers import TransformObservation
+
+    from apple_envs import ActivePerceptionWrapper
+
+    # Pendulum without its angular velocity: a POMDP that needs memory
+    masked = TransformObservation(
+        gym.make("Pendulum-v1"), lambda o: o[:2], gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    )
+    model = AppleCrossQ(
+        ActivePerceptionWrapper(masked), learning_starts=64, batch_size=2, seed=0, schedule_horizon=100_000
+    )
+    assert model.target_layout.prediction_dim == 0 and model.max_episode_steps == 200
+    model.learn(240)  # the first episode ends at step 200; training waits for it
+    assert model.n_critic_updates > 0 and model.replay_buffer.num_episodes == 1

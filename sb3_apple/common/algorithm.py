@@ -361,6 +361,8 @@ class AppleAlgorithm:
 
     def train(self, gradient_steps: int, batch_size: int) -> None:
         """Run the updates due for ``gradient_steps`` new env transitions at the current UTD ratio."""
+        if self.replay_buffer.num_episodes == 0:
+            return  # episodes longer than learning_starts: nothing to sample before the first one ends
         num_updates = self.update_accumulator.updates_for(gradient_steps, self.current_utd())
         if num_updates == 0:
             return

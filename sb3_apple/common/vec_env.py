@@ -61,8 +61,9 @@ class ActivePerceptionVecEnv(VecEnv):
         if not (isinstance(action_space, gym.spaces.Dict) and set(action_space.spaces) == {"action", "prediction"}):
             raise TypeError(
                 f"{env} is not an active-perception env: its action space is {action_space}, not "
-                "Dict(action=..., prediction=...). Write the task on apple_envs.ActivePerceptionEnv (or "
-                "ActivePerceptionVectorEnv) so that it has a prediction, a target and a loss_fn."
+                "Dict(action=..., prediction=...). Wrap a plain env with apple_envs.ActivePerceptionWrapper(env) "
+                "(optionally with a target_fn that gives a label to predict), or write the task on "
+                "apple_envs.ActivePerceptionEnv."
             )
         missing = [name for name in ("loss_fn",) if not self._has(env, name)]
         if missing:
