@@ -5,8 +5,9 @@ env that follows the active-perception protocol (:mod:`apple_envs`, ap_gym).
 """
 
 from sb3_apple.crossq import AppleCrossQ
+from sb3_apple.rnd import AppleRND
 from sb3_apple.sac import AppleSAC
 
 __version__ = "0.1.0"
 
-__all__ = ["AppleCrossQ", "AppleSAC"]
+__all__ = ["AppleCrossQ", "AppleRND", "AppleSAC"]

@@ -204,3 +204,31 @@ def test_memory_crossq_trains_a_plain_pomdp_through_the_wrapper():
     assert model.target_layout.prediction_dim == 0 and model.max_episode_steps == 200
     model.learn(240)  # the first episode ends at step 200; training waits for it
     assert model.n_critic_updates > 0 and model.replay_buffer.num_episodes == 1
+
+
+def test_rnd_actions_ignore_the_observations_and_it_trains_the_predictor(tmp_path):
+    from sb3_apple import AppleRND
+
+    model = AppleRND("CircleSquare-v0", schedule_horizon=5000, **SMALL)
+    observation = model.env.reset()
+    zeros = {key: np.zeros_like(value) for key, value in observation.items()}
+    np.random.seed(3)
+    first, _ = model.predict(observation, deterministic=True)
+    np.random.seed(3)
+    second, _ = model.predict(zeros, deterministic=True)
+    np.testing.assert_array_equal(first["action"], second["action"])  # the same draws, whatever was observed
+    assert not np.allclose(first["prediction"], second["prediction"])  # while the predictor does look
+    actor_before = [p.clone() for p in model.policy.actor_head.parameters()]
+    head_before = [p.clone() for p in model.policy.prediction_head.parameters()]
+    model.learn(160)
+    assert all(torch.equal(a, b) for a, b in zip(actor_before, model.policy.actor_head.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(head_before, model.policy.prediction_head.parameters()))
+    model.save(tmp_path / "rnd")
+    assert type(AppleRND.load(tmp_path / "rnd")).control == "random"
+
+
+def test_lstm_backbone_trains():
+    model = AppleCrossQ("CircleSquare-v0", backbone="lstm", schedule_horizon=5000, **SMALL)
+    assert type(model.policy.backbone.temporal).__name__ == "LSTMTemporalModel"
+    model.learn(128)
+    assert model.n_critic_updates > 0

@@ -49,6 +49,8 @@ class AppleAlgorithm:
     algorithm_name: str  # preset family: "sac" or "crossq"
     apple_policy_class: type
     use_target_networks: bool
+    # "policy": the actor moves the sensor; "random": uniform actions throughout, the actor is not trained (APPLE-RND)
+    control: str = "policy"
 
     def __init__(
         self,
@@ -56,7 +58,7 @@ class AppleAlgorithm:
         n_envs: int | None = None,
         env_kwargs: dict[str, Any] | None = None,
         schedule_horizon: int | None = None,
-        temporal_model: str = "transformer",
+        backbone: str = "transformer",
         buffer_size: int | None = None,
         transformer_kwargs: dict[str, Any] | None = None,
         vit_kwargs: dict[str, Any] | None = None,
@@ -70,7 +72,7 @@ class AppleAlgorithm:
         **preset_overrides: Any,
     ):
         vec_env, preset = self._resolve(env, n_envs, env_kwargs, preset_overrides)
-        self._init_apple_state(preset, temporal_model, schedule_horizon, transformer_kwargs, vit_kwargs)
+        self._init_apple_state(preset, backbone, schedule_horizon, transformer_kwargs, vit_kwargs)
         self.buffer_size_override = buffer_size
         super().__init__(
             policy=self.apple_policy_class,
@@ -291,7 +293,10 @@ class AppleAlgorithm:
             actions, _ = self.policy.sample_action(states, deterministic)
             predictions = self.policy.prediction_head(states)
         state["lengths"] = lengths + 1
-        action = self.policy.unscale_action(actions.cpu().numpy())
+        actions = actions.cpu().numpy()
+        if self.control == "random":
+            actions = np.random.uniform(-1.0, 1.0, size=actions.shape).astype(np.float32)
+        action = self.policy.unscale_action(actions)
         prediction = predictions.cpu().numpy().reshape((num_envs, *self.target_layout.prediction_shape))
         full_action = {"action": action, "prediction": prediction}
         if single:
@@ -413,15 +418,20 @@ class AppleAlgorithm:
             return
         for _ in range(self.preset.actor_steps_per_round):
             states = policy.backbone(batch.observations)[:, :-1]  # the backbone moved with the step before
+            weighted_mask = mask * batch.weights
+            step_losses = layout.torch_loss(policy.prediction_head(states), batch.targets, batch.weights)
+            prediction_loss = (step_losses * mask).sum() / weighted_mask.sum().clamp_min(1.0)
+            self._record("prediction_loss", prediction_loss)
+            if self.control != "policy":  # APPLE-RND: random actions, so only the predictor (and backbone) learn
+                policy.actor_optimizer.zero_grad(set_to_none=True)
+                prediction_loss.backward()
+                policy.actor_optimizer.step()
+                continue
             actions, log_prob = policy.sample_action(states)
             with policy.frozen_critics():
                 q_actor = policy.q_values(flat(states.detach()), flat(actions)).min(dim=0).values.reshape(mask.shape)
             actor_loss = masked_mean(alpha * log_prob - q_actor, mask)
-            weighted_mask = mask * batch.weights
-            step_losses = layout.torch_loss(policy.prediction_head(states), batch.targets, batch.weights)
-            prediction_loss = (step_losses * mask).sum() / weighted_mask.sum().clamp_min(1.0)
             self._record("actor_loss", actor_loss)
-            self._record("prediction_loss", prediction_loss)
             policy.actor_optimizer.zero_grad(set_to_none=True)
             (actor_loss + prediction_loss).backward()
             policy.actor_optimizer.step()

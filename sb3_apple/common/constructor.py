@@ -7,7 +7,8 @@ APPLE_PARAMETERS_DOC = """
     :param env_kwargs: Keyword arguments for ``gym.make_vec``.
     :param schedule_horizon: Env steps over which the UTD and learning-rate schedules run; default: the
         ``total_timesteps`` of the first ``learn`` call, so that a run stopped early or resumed keeps its schedule.
-    :param temporal_model: ``"transformer"`` (the paper's) or ``"lstm"`` (its ablation).
+    :param backbone: The temporal model: ``"transformer"`` (the paper's causal transformer) or ``"lstm"`` (the LSTM
+        ablation, ``*_lstm`` in the paper's data); the per-step encoder is the same.
     :param buffer_size: Replay capacity in transitions; default: 3M with a vision encoder, else the whole run.
     :param transformer_kwargs: Overrides of the causal transformer (``model_dim``, ``num_layers``, ...).
     :param vit_kwargs: Overrides of the ViT encoder (``patch_size``, ``width``, ...).
