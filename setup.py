@@ -36,7 +36,9 @@ setup(
         "rich>=15.0",  # with tqdm: SB3's progress bar
     ],
     extras_require={
-        "test": ["pytest>=9.2"],
+        "test": ["pytest>=9.2", "matplotlib>=3.11"],
+        "benchmarks": ["matplotlib>=3.11"],
+        "sweep": ["ray>=2.60"],
         "apgym": ["ap-gym>=0.7", "aiohttp>=3.9"],
     },
 )

@@ -1,27 +1,126 @@
 """Train one APPLE run with periodic evaluation and atomic checkpoints; restarting the command resumes it.
 
-    python benchmarks/train_curve.py --algo crossq --env CircleSquare-v0 --steps 100000 --schedule-steps 250000 \
+    python benchmarks/train_curve.py --method crossq --env CircleSquare-v0 --steps 100000 --schedule-steps 250000 \
         --seed 0 --out runs/circle_square_crossq_s0
 
-Writes ``<out>/eval.csv`` (one row per evaluation), ``<out>/checkpoint.zip`` and its replay buffer, and TensorBoard
-logs under ``<out>/tb``.
+Writes ``<out>/curve.csv`` (one row per evaluation: the evaluation metrics on the ``-test`` env when one exists, and
+``train_*``, the same metrics over the last 100 training episodes), ``<out>/checkpoint.zip`` with its replay buffer,
+TensorBoard logs under ``<out>/tb``, and ``<out>/done`` when the run has reached ``--steps``.
 """
 
+from __future__ import annotations
+
 import argparse
+import ast
+import os
 from pathlib import Path
+from typing import Any
 
 import torch
 
-from sb3_apple import AppleCrossQ, AppleSAC
+from apple_envs.registration import sparse_id
+from sb3_apple import AppleCrossQ, AppleRND, AppleSAC
+from sb3_apple.common.algorithm import summarize_episode_metrics
 from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 
-ALGORITHMS = {"crossq": AppleCrossQ, "sac": AppleSAC}
+# The paper's method names (its data folders) -> (algorithm, keyword arguments, sparse-label env)
+METHODS: dict[str, tuple[type, dict[str, Any], bool]] = {
+    "crossq": (AppleCrossQ, {}, False),
+    "sac": (AppleSAC, {}, False),
+    "rand_act": (AppleRND, {}, False),
+    "crossq_lstm": (AppleCrossQ, {"backbone": "lstm"}, False),
+    "sac_lstm": (AppleSAC, {"backbone": "lstm"}, False),
+    "crossq_sparse": (AppleCrossQ, {}, True),
+    "sac_sparse": (AppleSAC, {}, True),
+}
+
+
+class CurveCallback(AppleEvalCallback):
+    """Evaluation rows that also carry the training-episode metrics (``train_*``) at the same step."""
+
+    def _append_csv(self, step: int, results: dict[str, float]) -> None:
+        training = summarize_episode_metrics(list(self.model.episode_metrics))
+        # The same columns in every row: NaN until the first training episode has ended.
+        train_columns = {f"train_{name}": training.get(name, float("nan")) for name in results if name != "return"}
+        super()._append_csv(step, {**results, **train_columns})
+
+
+def truncate_curve(path: Path, last_step: int) -> None:
+    """Drop the rows after ``last_step`` (written after the checkpoint a resumed run starts from), atomically."""
+    if not path.exists():
+        return
+    lines = path.read_text().splitlines()
+    kept = lines[:1] + [line for line in lines[1:] if int(float(line.split(",", 1)[0])) <= last_step]
+    temporary = path.with_name(path.name + ".tmp")
+    temporary.write_text("\n".join(kept) + "\n")
+    os.replace(temporary, path)
+
+
+def train_run(
+    method: str,
+    env_id: str,
+    steps: int,
+    out: Path,
+    seed: int = 0,
+    schedule_steps: int | None = None,
+    eval_every: int = 5000,
+    eval_episodes: int = 200,
+    checkpoint_every: int = 5000,
+    overrides: dict[str, Any] | None = None,
+    threads: int = 1,
+) -> Path:
+    """Train (or resume) one run to ``steps`` env steps; returns its ``curve.csv``."""
+    torch.set_num_threads(threads)
+    algorithm, method_kwargs, sparse = METHODS[method]
+    train_env = sparse_id(env_id) if sparse else env_id
+    curve, checkpoint = out / "curve.csv", out / "checkpoint"
+    if (out / "done").exists():
+        return curve
+    if checkpoint.with_suffix(".zip").exists():
+        model = algorithm.load(checkpoint)
+        model.set_env(make_active_perception_vec_env(train_env, model.n_envs))
+        model.load_replay_buffer(checkpoint.with_name("checkpoint_replay_buffer.pkl"))
+        truncate_curve(curve, model.num_timesteps)
+        reset = False
+    else:
+        model = algorithm(
+            train_env,
+            schedule_horizon=schedule_steps or steps,
+            seed=seed,
+            tensorboard_log=str(out / "tb"),
+            **method_kwargs,
+            **(overrides or {}),
+        )
+        reset = True
+    callbacks = [
+        # Evaluate on the dense env: the sparse variants differ in the loss weights only, not in the metrics.
+        CurveCallback(env_id, eval_every, eval_episodes, log_path=curve),
+        AtomicCheckpointCallback(checkpoint_every, checkpoint, save_replay_buffer=True),
+    ]
+    remaining = steps - model.num_timesteps
+    if remaining > 0:
+        model.learn(remaining, callback=callbacks, reset_num_timesteps=reset, tb_log_name=method)
+    callbacks[1].save()
+    (out / "done").touch()
+    return curve
+
+
+def parse_overrides(pairs: list[str]) -> dict[str, Any]:
+    """``["learning_starts=64", "batch_size=4"]`` -> ``{"learning_starts": 64, "batch_size": 4}``."""
+    overrides = {}
+    for pair in pairs:
+        key, _, value = pair.partition("=")
+        try:
+            overrides[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            overrides[key] = value
+    return overrides
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--algo", choices=sorted(ALGORITHMS), default="crossq")
+    parser.add_argument("--method", choices=sorted(METHODS), default="crossq")
     parser.add_argument("--env", default="CircleSquare-v0")
     parser.add_argument("--steps", type=int, required=True, help="env steps to train for (in total)")
     parser.add_argument("--schedule-steps", type=int, default=None, help="horizon of the UTD/LR schedules")
@@ -30,31 +129,13 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=5000)
     parser.add_argument("--eval-episodes", type=int, default=200)
     parser.add_argument("--checkpoint-every", type=int, default=5000)
+    parser.add_argument("--override", nargs="*", default=[], help="preset fields, e.g. learning_starts=1000")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the updates are too small to gain)")
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-
-    algorithm = ALGORITHMS[args.algo]
-    checkpoint = args.out / "checkpoint"
-    if checkpoint.with_suffix(".zip").exists():
-        model = algorithm.load(checkpoint)
-        model.set_env(make_active_perception_vec_env(args.env, model.n_envs))
-        model.load_replay_buffer(checkpoint.with_name("checkpoint_replay_buffer.pkl"))
-        print(f"resuming at {model.num_timesteps} env steps")
-        reset = False
-    else:
-        model = algorithm(
-            args.env, schedule_horizon=args.schedule_steps or args.steps, seed=args.seed,
-            tensorboard_log=str(args.out / "tb"),
-        )
-        reset = True
-    remaining = args.steps - model.num_timesteps
-    callbacks = [
-        AppleEvalCallback(args.env, args.eval_every, args.eval_episodes, log_path=args.out / "eval.csv", verbose=1),
-        AtomicCheckpointCallback(args.checkpoint_every, checkpoint, save_replay_buffer=True),
-    ]
-    if remaining > 0:
-        model.learn(remaining, callback=callbacks, reset_num_timesteps=reset, tb_log_name=args.algo)
+    train_run(
+        args.method, args.env, args.steps, args.out, args.seed, args.schedule_steps, args.eval_every,
+        args.eval_episodes, args.checkpoint_every, parse_overrides(args.override), args.threads,
+    )
 
 
 if __name__ == "__main__":

@@ -1,0 +1,200 @@
+"""Reproduce a figure of the paper: train every (method, seed), then write, plot and compare the curves.
+
+    python benchmarks/reproduce.py --env CircleSquare-v0 --methods crossq sac rand_act --seeds 0 1 2 \
+        --steps 50000 --jobs 2 --out runs/reproduce
+
+Each (method, seed) is a resumable run of ``train_curve.py`` under ``<out>/<env>/runs/<method>/seed_<seed>``; a killed
+sweep restarted with the same command continues where it stopped and skips finished runs. The schedules run over
+``--schedule-steps``, by default the paper's run length for the env, so that a shorter run matches the paper's curve
+at the same step. Outputs, in the format of ``shared/reference/apple_paper_curves`` (``x, y_mean, y_std`` over seeds):
+``<out>/<env>/<method>/{train,eval}_{final,avg}.csv`` and ``eval_{metric}_vec.csv`` (per glance, at the last step),
+``<out>/<env>/curves.png`` and ``.svg`` (ours solid, the paper's dashed), and a summary table on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from train_curve import METHODS, parse_overrides, train_run  # noqa: E402
+
+PAPER_CURVES = Path(__file__).resolve().parents[2] / "shared" / "reference" / "apple_paper_curves"
+# The paper's run length per env (its x axis ends there)
+PAPER_STEPS = {
+    "CircleSquare-v0": 250_000,
+    "CircleSquareHideAndSeek-v0": 250_000,
+    "CIFAR10-v0": 2_500_000,
+    "TactileMNIST-v0": 5_000_000,
+    "TactileMNISTVolume-v0": 5_000_000,
+    "Toolbox-v0": 10_000_000,
+    "HAMTactileClassification-v0": 1_000_000,
+}
+# Which metric each env's curves show
+CURVE_METRIC = {"TactileMNISTVolume-v0": "error", "Toolbox-v0": "error"}
+
+
+def read_columns(path: Path) -> dict[str, np.ndarray]:
+    with path.open() as file:
+        rows = list(csv.DictReader(file))
+    return {key: np.array([float(row[key]) for row in rows]) for key in rows[0]} if rows else {}
+
+
+def write_curve(path: Path, x: np.ndarray, values: np.ndarray) -> None:
+    """``values`` of shape (seeds, points) -> the reference format ``x, y_mean, y_std``, written atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(path.name + ".tmp")
+    with temporary.open("w") as file:
+        file.write("x,y_mean,y_std\n")
+        for xi, mean, std in zip(x, values.mean(axis=0), values.std(axis=0)):
+            file.write(f"{xi:.18e},{mean:.18e},{std:.18e}\n")
+    os.replace(temporary, path)
+
+
+def aggregate(env_dir: Path, method: str, seeds: list[int], metric: str) -> dict[str, Path]:
+    """Average the seeds' curves of one method into the reference format; returns the written files."""
+    curves = [read_columns(env_dir / "runs" / method / f"seed_{seed}" / "curve.csv") for seed in seeds]
+    curves = [c for c in curves if c]
+    if not curves:
+        return {}
+    length = min(len(c["step"]) for c in curves)  # seeds still running contribute the points they share
+    x = curves[0]["step"][:length]
+    written = {}
+    for prefix, column_prefix in (("eval", ""), ("train", "train_")):
+        for kind in ("final", "avg"):
+            column = f"{column_prefix}{metric}_{kind}"
+            if all(column in c for c in curves):
+                path = env_dir / method / f"{prefix}_{kind}.csv"
+                write_curve(path, x, np.stack([c[column][:length] for c in curves]))
+                written[f"{prefix}_{kind}"] = path
+    glance_columns = sorted(k for k in curves[0] if k.startswith(f"{metric}_glance_"))
+    if glance_columns:
+        short = {"accuracy": "acc", "correct_label_prob": "clp"}.get(metric, metric)
+        last = np.stack([[c[k][length - 1] for k in glance_columns] for c in curves])
+        path = env_dir / method / f"eval_{short}_vec.csv"
+        write_curve(path, np.arange(len(glance_columns), dtype=float), last)
+        written["eval_vec"] = path
+    return written
+
+
+def paper_curve(env: str, method: str, name: str) -> dict[str, np.ndarray] | None:
+    path = PAPER_CURVES / env / method / f"{name}.csv"
+    return read_columns(path) if path.exists() else None
+
+
+def plot(env: str, env_dir: Path, methods: list[str], metric: str) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    our_last_step = max(
+        (read_columns(path)["x"][-1] for path in env_dir.glob("*/*_final.csv") if path.parent.name != "runs"),
+        default=0,
+    )
+    for axis, kind in zip(axes, ("final", "avg")):
+        for index, method in enumerate(methods):
+            color = f"C{index}"
+            for prefix in ("eval", "train"):
+                ours = env_dir / method / f"{prefix}_{kind}.csv"
+                if ours.exists():
+                    curve = read_columns(ours)
+                    axis.plot(curve["x"], curve["y_mean"], color=color, label=f"{method} ({prefix}, ours)",
+                              linestyle="-" if prefix == "eval" else ":")
+                    break
+            for prefix in ("eval", "train"):
+                paper = paper_curve(env, method, f"{prefix}_{kind}")
+                if paper is not None:
+                    axis.plot(paper["x"], paper["y_mean"], color=color, linestyle="--", label=f"{method} (paper)")
+                    axis.fill_between(paper["x"], paper["y_mean"] - paper["y_std"], paper["y_mean"] + paper["y_std"],
+                                      color=color, alpha=0.1)
+                    break
+        if our_last_step:
+            # Zoom on the steps we ran, with some of the paper's curve beyond them for context.
+            axis.set_xlim(0, our_last_step * 1.5)
+        axis.set_title(f"{env}: {kind} {metric}")
+        axis.set_xlabel("env steps")
+        axis.grid(alpha=0.3)
+    axes[0].set_ylabel(metric)
+    axes[1].legend(fontsize=7)
+    figure.tight_layout()
+    paths = [env_dir / "curves.png", env_dir / "curves.svg"]
+    for path in paths:
+        figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return paths
+
+
+def summary(env: str, env_dir: Path, methods: list[str]) -> list[str]:
+    """Ours against the paper's at our last step (the paper's curve interpolated there)."""
+    lines = [f"{'method':<14} {'curve':<12} {'steps':>8} {'ours':>16} {'paper':>16}"]
+    for method in methods:
+        for name in ("eval_final", "eval_avg", "train_final", "train_avg"):
+            ours = env_dir / method / f"{name}.csv"
+            if not ours.exists():
+                continue
+            curve = read_columns(ours)
+            step, mean, std = curve["x"][-1], curve["y_mean"][-1], curve["y_std"][-1]
+            paper = paper_curve(env, method, name) or paper_curve(env, method, name.replace("eval", "train"))
+            paper_text = "n/a"
+            if paper is not None:
+                paper_text = f"{np.interp(step, paper['x'], paper['y_mean']):.3f}"
+            lines.append(f"{method:<14} {name:<12} {int(step):>8} {mean:>9.3f} +- {std:.3f} {paper_text:>16}")
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="CircleSquare-v0")
+    parser.add_argument("--methods", nargs="+", default=["crossq"], choices=sorted(METHODS))
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument("--steps", type=int, required=True)
+    parser.add_argument("--schedule-steps", type=int, default=None, help="default: the paper's run length")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes")
+    parser.add_argument("--eval-every", type=int, default=5000)
+    parser.add_argument("--eval-episodes", type=int, default=200)
+    parser.add_argument("--checkpoint-every", type=int, default=5000)
+    parser.add_argument("--override", nargs="*", default=[], help="preset fields, e.g. learning_starts=1000")
+    parser.add_argument("--backend", choices=["processes", "ray"], default="processes")
+    args = parser.parse_args()
+    schedule_steps = args.schedule_steps or PAPER_STEPS.get(args.env, args.steps)
+    env_dir = args.out / args.env
+    overrides = parse_overrides(args.override)
+    grid = [(method, seed) for method in args.methods for seed in args.seeds]
+    run_args = [
+        (method, args.env, args.steps, env_dir / "runs" / method / f"seed_{seed}", seed, schedule_steps,
+         args.eval_every, args.eval_episodes, args.checkpoint_every, overrides)
+        for method, seed in grid
+    ]
+    if args.backend == "ray":
+        try:
+            import ray
+        except ImportError:
+            raise SystemExit("--backend ray needs Ray: pip install -e .[sweep]") from None
+        ray.init(ignore_reinit_error=True)
+        remote = ray.remote(num_cpus=1)(train_run)
+        ray.get([remote.remote(*call) for call in run_args])
+    elif args.jobs > 1:
+        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+            list(pool.map(train_run, *zip(*run_args)))
+    else:
+        for call in run_args:
+            train_run(*call)
+
+    metric = CURVE_METRIC.get(args.env, "accuracy")
+    for method in args.methods:
+        aggregate(env_dir, method, args.seeds, metric)
+    plot(args.env, env_dir, args.methods, metric)
+    print("\n".join(summary(args.env, env_dir, args.methods)))
+
+
+if __name__ == "__main__":
+    main()

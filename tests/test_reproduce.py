@@ -1,0 +1,67 @@
+"""benchmarks/reproduce.py: a killed sweep resumes without duplicate points; outputs match the reference format."""
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+TINY = ["--eval-every", "64", "--eval-episodes", "4", "--checkpoint-every", "64",
+        "--override", "learning_starts=64", "batch_size=2"]
+
+
+def reproduce(out: Path, steps: int, *extra: str) -> subprocess.CompletedProcess:
+    command = [sys.executable, str(BENCHMARKS / "reproduce.py"), "--env", "CircleSquare-v0", "--steps", str(steps),
+               "--out", str(out), *TINY, *extra]
+    return subprocess.run(command, capture_output=True, text=True, timeout=600)
+
+
+def steps_of(curve: Path) -> list[int]:
+    return [int(float(line.split(",")[0])) for line in curve.read_text().splitlines()[1:]]
+
+
+def test_killed_sweep_resumes_and_writes_reference_format(tmp_path):
+    out = tmp_path / "sweep"
+    command = [sys.executable, str(BENCHMARKS / "reproduce.py"), "--env", "CircleSquare-v0", "--steps", "320",
+               "--out", str(out), "--methods", "crossq", "--seeds", "0", *TINY]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    checkpoint = out / "CircleSquare-v0" / "runs" / "crossq" / "seed_0" / "checkpoint.zip"
+    deadline = time.time() + 300
+    while not checkpoint.exists() and time.time() < deadline and process.poll() is None:
+        time.sleep(0.2)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert checkpoint.exists(), "the run wrote no checkpoint before it was killed"
+    run = checkpoint.parent
+    assert not (run / "done").exists()
+
+    result = reproduce(out, 320, "--methods", "crossq", "--seeds", "0")
+    assert result.returncode == 0, result.stderr
+    assert (run / "done").exists()
+    steps = steps_of(run / "curve.csv")
+    assert steps == sorted(set(steps)) and steps[-1] == 320  # no duplicate points after the resume
+    assert "crossq" in result.stdout and "eval_final" in result.stdout
+
+    env_dir = out / "CircleSquare-v0"
+    for name in ("eval_final", "eval_avg", "train_final", "train_avg"):
+        lines = (env_dir / "crossq" / f"{name}.csv").read_text().splitlines()
+        assert lines[0] == "x,y_mean,y_std" and len(lines) == len(steps) + 1
+    vec = np.loadtxt(env_dir / "crossq" / "eval_acc_vec.csv", delimiter=",", skiprows=1)
+    assert vec.shape == (16, 3) and np.all((0 <= vec[:, 1]) & (vec[:, 1] <= 1))
+    assert (env_dir / "curves.png").stat().st_size > 0 and (env_dir / "curves.svg").exists()
+
+    # a second restart finds every run done and only re-aggregates
+    again = reproduce(out, 320, "--methods", "crossq", "--seeds", "0")
+    assert again.returncode == 0 and steps_of(run / "curve.csv") == steps
+
+
+def test_ray_backend_runs_the_grid(tmp_path):
+    pytest.importorskip("ray")
+    result = reproduce(tmp_path / "ray", 128, "--methods", "crossq", "rand_act", "--seeds", "0", "--backend", "ray")
+    assert result.returncode == 0, result.stderr
+    for method in ("crossq", "rand_act"):
+        assert (tmp_path / "ray" / "CircleSquare-v0" / "runs" / method / "seed_0" / "done").exists()
