@@ -36,8 +36,9 @@ setup(
         "rich>=15.0",  # with tqdm: SB3's progress bar
     ],
     extras_require={
-        "test": ["pytest>=9.2", "matplotlib>=3.11"],
+        "test": ["pytest>=9.2", "matplotlib>=3.11", "imageio>=2.38", "imageio-ffmpeg>=0.8"],
         "benchmarks": ["matplotlib>=3.11"],
+        "video": ["imageio>=2.38", "imageio-ffmpeg>=0.8"],
         "sweep": ["ray>=2.60"],
         "apgym": ["ap-gym>=0.7", "aiohttp>=3.9"],
     },

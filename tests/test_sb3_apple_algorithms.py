@@ -170,6 +170,8 @@ def test_ap_gym_circle_square_trains():
         model = AppleCrossQ(env, **{key: value for key, value in SMALL.items() if key != "n_envs"})
         model.learn(96)
         assert model.n_critic_updates > 0
+        # ap_gym reports no metrics of its own; the adapter computes accuracy so that logging works the same
+        assert "accuracy" in model.episode_metrics[-1]
     finally:
         gym.registry.clear()
         gym.registry.update(saved)

@@ -36,7 +36,7 @@ def evaluate_active_perception(
     running: list[list[dict[str, float]]] = [[] for _ in range(env.num_envs)]
     observation = env.reset()
     state, episode_start = None, np.ones(env.num_envs, dtype=bool)
-    while len(episodes) < num_episodes:
+    while len(returns) < num_episodes:
         action, state = model.predict(observation, state, episode_start, deterministic)
         observation, _, dones, infos = env.step(action)
         for i, info in enumerate(infos):

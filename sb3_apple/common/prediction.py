@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from apple_envs import has_prediction
+from apple_envs import CrossEntropyLoss, MSELoss, has_prediction
 
 
 class TargetLayout:
@@ -38,6 +38,15 @@ class TargetLayout:
         else:
             self.target_shape = () if self.is_discrete else tuple(core.shape)
         self.target_dtype = torch.int64 if self.is_discrete else torch.float32
+
+    def fallback_metrics(self, prediction: np.ndarray, target: np.ndarray) -> dict[str, np.ndarray]:
+        """Metrics for envs that report none (ap_gym leaves them to its log wrappers): accuracy and the probability of
+        the true label for classification, the Euclidean error for regression."""
+        if not self.has_prediction:
+            return {}
+        prediction = np.asarray(prediction).reshape((len(target),) + self.prediction_shape)
+        metric_loss = CrossEntropyLoss(self.prediction_shape[-1]) if self.is_discrete else MSELoss()
+        return metric_loss.numpy_loss_and_metrics(prediction, target, (len(target),))[1]
 
     def split(self, batched_target: Any, num_envs: int) -> tuple[np.ndarray, np.ndarray]:
         """A batched target from ``info["prediction"]["target"]`` -> ``(core (n, *target_shape), weight (n,))``."""

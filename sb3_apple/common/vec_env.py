@@ -111,7 +111,9 @@ class ActivePerceptionVecEnv(VecEnv):
         observation, reward, terminated, truncated, info = self.env.step(self._actions)
         dones = np.asarray(terminated) | np.asarray(truncated)
         targets, weights = self.target_layout.split(info["prediction"]["target"], self.num_envs)
-        metrics = info["prediction"].get("metrics", {})
+        metrics = info["prediction"].get("metrics") or self.target_layout.fallback_metrics(
+            self._actions["prediction"], targets
+        )
         base_reward = np.asarray(info["base_reward"], dtype=np.float64).reshape(self.num_envs)
         self._episode_returns += reward
         self._episode_lengths += 1

@@ -1,0 +1,69 @@
+"""Record evaluation episodes of a trained agent as an MP4 and a GIF.
+
+    python examples/record_video.py --model runs/crossq.zip --env CircleSquare-v0 --out docs/circle_square_crossq
+    python examples/record_video.py --train-steps 5000 --env CircleSquare-v0 --out /tmp/quick   # trains briefly
+
+Each frame is the env's ``render_mode="rgb_array"`` picture: the image, the glimpse (or sensor) and its trail
+coloured by the probability the prediction gave the true label (red 0, green 1), and the current prediction.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import gymnasium as gym
+import imageio.v2 as imageio
+import numpy as np
+
+import apple_envs  # noqa: F401  (registers the ids)
+from sb3_apple import AppleCrossQ, AppleRND, AppleSAC
+
+ALGORITHMS = {"crossq": AppleCrossQ, "sac": AppleSAC, "rand_act": AppleRND}
+
+
+def record_episodes(model, env_id: str, num_episodes: int, seed: int = 0, hold_frames: int = 2) -> list[np.ndarray]:
+    """Frames of ``num_episodes`` deterministic episodes; the last frame of each is held ``hold_frames`` times."""
+    env = gym.make(env_id, render_mode="rgb_array")
+    frames = []
+    for episode in range(num_episodes):
+        observation, _ = env.reset(seed=seed + episode)
+        state, done = None, False
+        frames.append(env.render())
+        while not done:
+            action, state = model.predict(observation, state, deterministic=True)
+            observation, _, terminated, truncated, _ = env.step(action)
+            done = terminated or truncated
+            if not done:
+                frames.append(env.render())
+        frames.extend([frames[-1]] * hold_frames)
+    env.close()
+    return frames
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", type=Path, help="a saved model (.zip); without it, --train-steps trains one")
+    parser.add_argument("--algorithm", choices=sorted(ALGORITHMS), default="crossq")
+    parser.add_argument("--env", default="CircleSquare-v0")
+    parser.add_argument("--train-steps", type=int, default=5000)
+    parser.add_argument("--episodes", type=int, default=4)
+    parser.add_argument("--fps", type=int, default=4)
+    parser.add_argument("--out", type=Path, required=True, help="path without suffix: writes .mp4 and .gif")
+    args = parser.parse_args()
+
+    algorithm = ALGORITHMS[args.algorithm]
+    if args.model is not None:
+        model = algorithm.load(args.model)
+    else:
+        model = algorithm(args.env, learning_starts=min(5000, args.train_steps // 2))
+        model.learn(args.train_steps, progress_bar=True)
+    frames = record_episodes(model, args.env, args.episodes)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    imageio.mimsave(args.out.with_suffix(".gif"), frames, duration=1000 / args.fps, loop=0)
+    imageio.mimsave(args.out.with_suffix(".mp4"), frames, fps=args.fps, macro_block_size=1)
+    print(f"wrote {args.out.with_suffix('.gif')} and {args.out.with_suffix('.mp4')} ({len(frames)} frames)")
+
+
+if __name__ == "__main__":
+    main()

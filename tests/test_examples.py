@@ -1,0 +1,38 @@
+"""Every example runs as it is (for a few steps)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def run_example(name: str, *args: str) -> str:
+    result = subprocess.run([sys.executable, str(EXAMPLES / name), *args], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return result.stdout
+
+
+def test_quickstart():
+    assert "final accuracy" in run_example("quickstart.py", "--steps", "96", "--eval-episodes", "4")
+
+
+def test_custom_env():
+    assert "beacon position error" in run_example("custom_env.py", "--steps", "48", "--eval-episodes", "4")
+
+
+def test_scripted_agents():
+    output = run_example("circle_square_scripted.py", "--episodes", "32")
+    assert "gradient" in output and "random" in output
+
+
+def test_record_video(tmp_path):
+    run_example("record_video.py", "--train-steps", "48", "--episodes", "1", "--out", str(tmp_path / "video"))
+    assert (tmp_path / "video.gif").stat().st_size > 0 and (tmp_path / "video.mp4").stat().st_size > 0
+
+
+def test_ap_gym_interop():
+    pytest.importorskip("ap_gym")
+    assert "final accuracy" in run_example("ap_gym_interop.py", "--steps", "48", "--eval-episodes", "4")
