@@ -109,12 +109,8 @@ def validate_action(
     return inner_action, prediction
 
 
-class BaseActivePerceptionEnv(gym.Env, ABC):
-    """Attributes that every single active-perception env has."""
-
-    action_space: ActivePerceptionActionSpace
-    prediction_target_space: gym.Space
-    loss_fn: LossFn
+class ProtocolSpaces:
+    """The protocol's ``inner_action_space`` and ``prediction_space``, read off the env's action space."""
 
     @property
     def inner_action_space(self) -> gym.Space:
@@ -123,6 +119,14 @@ class BaseActivePerceptionEnv(gym.Env, ABC):
     @property
     def prediction_space(self) -> gym.Space:
         return self.action_space.prediction_space
+
+
+class BaseActivePerceptionEnv(ProtocolSpaces, gym.Env, ABC):
+    """Attributes that every single active-perception env has."""
+
+    action_space: ActivePerceptionActionSpace
+    prediction_target_space: gym.Space
+    loss_fn: LossFn
 
 
 def _prediction_info(
@@ -158,7 +162,7 @@ class ActivePerceptionEnv(BaseActivePerceptionEnv, ABC):
         return observation, float(base_reward - loss), terminated, truncated, info
 
 
-class VectorProtocolSpaces:
+class VectorProtocolSpaces(ProtocolSpaces):
     """The protocol's space properties of a batched env, read off its (single) action spaces."""
 
     @property
@@ -168,14 +172,6 @@ class VectorProtocolSpaces:
     @property
     def single_prediction_space(self) -> gym.Space:
         return self.single_action_space.prediction_space
-
-    @property
-    def inner_action_space(self) -> gym.Space:
-        return self.action_space.inner_action_space
-
-    @property
-    def prediction_space(self) -> gym.Space:
-        return self.action_space.prediction_space
 
 
 class ActivePerceptionVectorEnv(VectorProtocolSpaces, gym.vector.VectorEnv, ABC):

@@ -12,6 +12,7 @@ from gymnasium.vector.utils import batch_space
 from apple_envs.core import (
     ActivePerceptionActionSpace,
     ActivePerceptionVectorEnv,
+    ProtocolSpaces,
     VectorProtocolSpaces,
     empty_prediction_space,
     validate_action,
@@ -53,7 +54,7 @@ class SparseLabelVectorWrapper(VectorProtocolSpaces, gym.vector.VectorWrapper):
         return observation, reward, terminated, truncated, info
 
 
-class ActivePerceptionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class ActivePerceptionWrapper(ProtocolSpaces, gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Give any gymnasium env the active-perception protocol, so that AppleSAC/AppleCrossQ train it with their memory.
 
     Without ``target_fn`` the prediction is empty and the loss 0: the algorithms become a recurrent (transformer or
@@ -107,14 +108,6 @@ class ActivePerceptionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(f"{env} already observes a 'time_step'; it needs no ActivePerceptionWrapper.")
         self.observation_space = gym.spaces.Dict({**spaces, "time_step": gym.spaces.Box(-1.0, 1.0, (), np.float32)})
         self._time_step = 0
-
-    @property
-    def inner_action_space(self) -> gym.Space:
-        return self.action_space.inner_action_space
-
-    @property
-    def prediction_space(self) -> gym.Space:
-        return self.action_space.prediction_space
 
     def _observation(self, observation: Any) -> dict[str, Any]:
         observation = dict(observation) if isinstance(observation, Mapping) else {"observation": observation}
