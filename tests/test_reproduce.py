@@ -65,3 +65,15 @@ def test_ray_backend_runs_the_grid(tmp_path):
     assert result.returncode == 0, result.stderr
     for method in ("crossq", "rand_act"):
         assert (tmp_path / "ray" / "CircleSquare-v0" / "runs" / method / "seed_0" / "done").exists()
+
+
+def test_plot_glances(tmp_path):
+    from sb3_apple import AppleCrossQ
+
+    AppleCrossQ("CircleSquare-v0", n_envs=2, seed=0).save(tmp_path / "model")
+    command = [sys.executable, str(BENCHMARKS / "plot_glances.py"), "--model", str(tmp_path / "model.zip"),
+               "--env", "CircleSquare-v0", "--episodes", "8", "--out", str(tmp_path / "glances")]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    table = np.loadtxt(tmp_path / "glances.csv", delimiter=",", skiprows=1)
+    assert table.shape == (16, 3) and (tmp_path / "glances.png").exists()

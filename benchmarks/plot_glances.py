@@ -1,0 +1,81 @@
+"""Accuracy and correct-class probability against the number of glances, for a saved model.
+
+    python benchmarks/plot_glances.py --model runs/crossq.zip --env TactileMNIST-v0 --out runs/glances
+
+Evaluates the model on the env's ``-test`` split (when one is registered), writes ``<out>.csv`` (glance, accuracy,
+correct_label_prob) and ``<out>.png``, with the paper's final-policy curves (``eval_acc_vec.csv``,
+``eval_clp_vec.csv``) dashed where the paper published them for this env.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from reproduce import PAPER_CURVES, read_columns  # noqa: E402
+from train_curve import METHODS  # noqa: E402
+
+from sb3_apple.common.callbacks import evaluate_active_perception, evaluation_env_id  # noqa: E402
+from sb3_apple.common.vec_env import make_active_perception_vec_env  # noqa: E402
+
+PAPER_VEC_FILES = {"accuracy": "eval_acc_vec.csv", "correct_label_prob": "eval_clp_vec.csv"}
+
+
+def glance_curves(model, env_id: str, num_episodes: int) -> dict[str, np.ndarray]:
+    results = evaluate_active_perception(model, make_active_perception_vec_env(evaluation_env_id(env_id), 16),
+                                         num_episodes)
+    curves = {}
+    for metric in PAPER_VEC_FILES:
+        keys = sorted(k for k in results if k.startswith(f"{metric}_glance_"))
+        if keys:
+            curves[metric] = np.array([results[k] for k in keys])
+    return curves
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", type=Path, required=True)
+    parser.add_argument("--method", choices=sorted(METHODS), default="crossq", help="which class saved the model")
+    parser.add_argument("--env", default="TactileMNIST-v0")
+    parser.add_argument("--episodes", type=int, default=500)
+    parser.add_argument("--out", type=Path, required=True, help="path without suffix")
+    args = parser.parse_args()
+
+    model = METHODS[args.method][0].load(args.model)
+    curves = glance_curves(model, args.env, args.episodes)
+    if not curves:
+        raise SystemExit(f"{args.env} reports no classification metrics per glance.")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    steps = np.arange(len(next(iter(curves.values()))))
+    columns = [steps] + list(curves.values())
+    np.savetxt(args.out.with_suffix(".csv"), np.stack(columns, axis=1), delimiter=",",
+               header=",".join(["glance", *curves]), comments="", fmt="%.6g")
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.6))
+    for axis, (metric, values) in zip(np.atleast_1d(axes), curves.items()):
+        axis.plot(steps, values, marker="o", label=f"{args.method} (ours)")
+        paper = PAPER_CURVES / args.env / args.method / PAPER_VEC_FILES[metric]
+        if paper.exists():
+            curve = read_columns(paper)
+            axis.plot(curve["x"], curve["y_mean"], linestyle="--", label=f"{args.method} (paper)")
+        axis.set_xlabel("glances")
+        axis.set_ylabel(metric)
+        axis.grid(alpha=0.3)
+        axis.legend()
+    figure.suptitle(f"{args.env}: final policy, {args.episodes} evaluation episodes")
+    figure.tight_layout()
+    figure.savefig(args.out.with_suffix(".png"), dpi=120)
+    print(f"wrote {args.out.with_suffix('.csv')} and {args.out.with_suffix('.png')}")
+
+
+if __name__ == "__main__":
+    main()
