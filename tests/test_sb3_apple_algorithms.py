@@ -155,7 +155,19 @@ def test_eval_and_checkpoint_callbacks(tmp_path):
     assert "accuracy_glance_15" in evaluation.last_results
     assert (tmp_path / "ckpt.zip").exists() and (tmp_path / "ckpt_replay_buffer.pkl").exists()
     assert not list(tmp_path.glob("*.tmp"))
-    assert "rollout/accuracy_final" in model.logger.name_to_value or model._episode_num > 0
+
+
+def test_logged_metrics(tmp_path):
+    from stable_baselines3.common.logger import configure
+
+    model = AppleCrossQ("CircleSquare-v0", schedule_horizon=5000, **SMALL)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(160, log_interval=1)
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
+    for column in ("rollout/accuracy_final", "rollout/accuracy_avg", "rollout/accuracy_glance_15",
+                   "rollout/correct_label_prob_final", "rollout/ep_rew_mean", "train/critic_loss",
+                   "train/prediction_loss", "train/ent_coef", "train/utd", "time/updates_per_s", "time/fps"):
+        assert column in header, column
 
 
 def test_ap_gym_circle_square_trains():
