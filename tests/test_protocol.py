@@ -244,3 +244,41 @@ def test_active_perception_wrapper_gives_a_plain_env_the_protocol():
     assert info["prediction"]["metrics"]["accuracy"] == float(info["prediction"]["target"] == 0)
     with pytest.raises(ValueError, match="prediction_space"):
         ActivePerceptionWrapper(gym.make("Pendulum-v1"), target_fn=lambda e: 0)
+
+
+class CoinEnv(apple_envs.ActivePerceptionEnv):
+    """A single env written on ActivePerceptionEnv: guess a hidden coin from noisy looks at it."""
+
+    def __init__(self):
+        self.action_space = apple_envs.ActivePerceptionActionSpace(
+            gym.spaces.Box(-1, 1, (1,), np.float32), gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+        )
+        self.observation_space = gym.spaces.Dict(
+            {"look": gym.spaces.Box(-np.inf, np.inf, (1,), np.float32), "time_step": gym.spaces.Box(-1, 1, (), np.float32)}
+        )
+        self.prediction_target_space = gym.spaces.Discrete(2)
+        self.loss_fn = apple_envs.CrossEntropyLoss(2)
+
+    def _observation(self):
+        look = np.array([self.coin + self.np_random.normal(0, 1.0)], np.float32)
+        return {"look": look, "time_step": np.array(self.t / 4 - 1, np.float32)}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.coin, self.t = int(self.np_random.integers(2)), 0
+        return self._observation(), {}
+
+    def _step(self, action, prediction):
+        self.t += 1
+        return self._observation(), -1e-3 * float(np.sum(action**2)), self.t >= 8, False, {}, np.int64(self.coin)
+
+
+def test_a_single_env_written_on_active_perception_env():
+    env = CoinEnv()
+    check_env(env, skip_render_check=True)
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step({"action": np.array([0.5], np.float32), "prediction": np.array([1.0, -1.0])})
+    assert reward == pytest.approx(info["base_reward"] - info["prediction"]["loss"])
+    assert info["prediction"]["loss"] == pytest.approx(float(env.loss_fn.numpy(np.array([1.0, -1.0]), env.coin)))
+    with pytest.raises(ValueError, match="'prediction'.*NaN"):
+        env.step({"action": np.zeros(1, np.float32), "prediction": np.array([np.nan, 0.0])})
