@@ -19,7 +19,7 @@ from typing import Any
 import torch
 
 from apple_envs.registration import sparse_id
-from sb3_apple import AppleCrossQ, AppleRND, AppleSAC
+from sb3_apple import AppleCrossQ, AppleGrid, AppleRND, AppleSAC
 from sb3_apple.common.algorithm import summarize_episode_metrics
 from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback
 from sb3_apple.common.vec_env import make_active_perception_vec_env
@@ -29,6 +29,7 @@ METHODS: dict[str, tuple[type, dict[str, Any], bool]] = {
     "crossq": (AppleCrossQ, {}, False),
     "sac": (AppleSAC, {}, False),
     "rand_act": (AppleRND, {}, False),
+    "grid_policy": (AppleGrid, {}, False),
     "crossq_lstm": (AppleCrossQ, {"backbone": "lstm"}, False),
     "sac_lstm": (AppleSAC, {"backbone": "lstm"}, False),
     "crossq_sparse": (AppleCrossQ, {}, True),

@@ -238,7 +238,7 @@ def test_rnd_actions_ignore_the_observations_and_it_trains_the_predictor(tmp_pat
     assert all(torch.equal(a, b) for a, b in zip(actor_before, model.policy.actor_head.parameters()))
     assert not all(torch.equal(a, b) for a, b in zip(head_before, model.policy.prediction_head.parameters()))
     model.save(tmp_path / "rnd")
-    assert type(AppleRND.load(tmp_path / "rnd")).control == "random"
+    assert not AppleRND.load(tmp_path / "rnd").trains_actor
 
 
 def test_lstm_backbone_trains():
@@ -246,3 +246,38 @@ def test_lstm_backbone_trains():
     assert type(model.policy.backbone.temporal).__name__ == "LSTMTemporalModel"
     model.learn(128)
     assert model.n_critic_updates > 0
+
+
+def test_grid_path_covers_the_workspace():
+    from sb3_apple.common.grid import grid_waypoints, point_along
+
+    vertices = grid_waypoints(np.array([0.3, -0.6]), step_length=0.2, step_limit=100)
+    np.testing.assert_array_equal(vertices[1], [1.0, -1.0])  # the closest corner first
+    assert vertices[2][0] == 1.0 and vertices[2][1] == 1.0  # then vertically
+    xs = np.unique(vertices[1:, 0])
+    assert len(xs) >= 4 and xs.min() == -1.0 and xs.max() == 1.0  # columns from side to side
+    path = np.array([point_along(vertices, d) for d in np.linspace(0, 20, 400)])
+    # every point of a coarse grid of the workspace lies within half a column spacing of the path
+    spacing = np.diff(xs).max()
+    grid = np.stack(np.meshgrid(np.linspace(-1, 1, 9), np.linspace(-1, 1, 9)), axis=-1).reshape(-1, 2)
+    distance = np.linalg.norm(grid[:, None] - path[None], axis=-1).min(axis=1)
+    assert distance.max() <= spacing / 2 + 0.06
+
+
+def test_grid_actions_ignore_what_is_sensed_and_it_trains(tmp_path):
+    from sb3_apple import AppleGrid
+
+    model = AppleGrid("CircleSquare-v0", schedule_horizon=5000, **SMALL)
+    assert model.grid_step_length == pytest.approx(0.2) and model.grid_position_key == "glimpse_pos"
+    observation = model.env.reset()
+    blind = {**observation, "glimpse": np.zeros_like(observation["glimpse"])}
+    seeing, _ = model.predict(observation, deterministic=True)
+    not_seeing, _ = model.predict(blind, deterministic=True)
+    np.testing.assert_allclose(seeing["action"], not_seeing["action"])
+    corner = np.where(observation["glimpse_pos"] >= 0, 1.0, -1.0)
+    heading = (corner - observation["glimpse_pos"]) * seeing["action"]
+    assert np.all(heading >= -1e-6)  # the first moves head for the closest corner
+    model.learn(128)
+    assert model.n_critic_updates > 0
+    model.save(tmp_path / "grid")
+    assert AppleGrid.load(tmp_path / "grid").grid_step_length == pytest.approx(0.2)

@@ -49,8 +49,9 @@ class AppleAlgorithm:
     algorithm_name: str  # preset family: "sac" or "crossq"
     apple_policy_class: type
     use_target_networks: bool
-    # "policy": the actor moves the sensor; "random": uniform actions throughout, the actor is not trained (APPLE-RND)
-    control: str = "policy"
+    # False for the fixed-control baselines (APPLE-RND, APPLE-GRID): their actions come from _control_actions and only
+    # the critic, the backbone and the prediction head train.
+    trains_actor: bool = True
 
     def __init__(
         self,
@@ -293,9 +294,7 @@ class AppleAlgorithm:
             actions, _ = self.policy.sample_action(states, deterministic)
             predictions = self.policy.prediction_head(states)
         state["lengths"] = lengths + 1
-        actions = actions.cpu().numpy()
-        if self.control == "random":
-            actions = np.random.uniform(-1.0, 1.0, size=actions.shape).astype(np.float32)
+        actions = self._control_actions(actions.cpu().numpy(), state["observations"], lengths)
         action = self.policy.unscale_action(actions)
         prediction = predictions.cpu().numpy().reshape((num_envs, *self.target_layout.prediction_shape))
         full_action = {"action": action, "prediction": prediction}
@@ -303,12 +302,19 @@ class AppleAlgorithm:
             full_action = {key: value[0] for key, value in full_action.items()}
         return full_action, state
 
+    def _control_actions(
+        self, policy_actions: np.ndarray, history: dict[str, np.ndarray], steps: np.ndarray
+    ) -> np.ndarray:
+        """The actions (in [-1, 1]) sent to the env after ``steps`` steps of the episodes in ``history``: the actor's,
+        unless a fixed-control baseline overrides this."""
+        return policy_actions
+
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
     ) -> tuple[dict[str, np.ndarray], np.ndarray]:
         full_action, self._rollout_state = self.predict(self._last_obs, self._rollout_state)
         scaled_action = self.policy.scale_action(full_action["action"])
-        if self.num_timesteps < learning_starts:
+        if self.num_timesteps < learning_starts and self.trains_actor:
             # Warm-up: uniform actions, while the env still scores the (untrained) predictions.
             scaled_action = np.random.uniform(-1.0, 1.0, size=scaled_action.shape).astype(np.float32)
             full_action["action"] = self.policy.unscale_action(scaled_action)
@@ -422,7 +428,7 @@ class AppleAlgorithm:
             step_losses = layout.torch_loss(policy.prediction_head(states), batch.targets, batch.weights)
             prediction_loss = (step_losses * mask).sum() / weighted_mask.sum().clamp_min(1.0)
             self._record("prediction_loss", prediction_loss)
-            if self.control != "policy":  # APPLE-RND: random actions, so only the predictor (and backbone) learn
+            if not self.trains_actor:  # fixed control: only the predictor (and the backbone) learn here
                 policy.actor_optimizer.zero_grad(set_to_none=True)
                 prediction_loss.backward()
                 policy.actor_optimizer.step()

@@ -1,5 +1,7 @@
 """APPLE-RND: the APPLE-SAC configuration with uniformly random control actions."""
 
+import numpy as np
+
 from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
 from sb3_apple.sac.apple_sac import AppleSAC
 
@@ -16,4 +18,9 @@ class AppleRND(AppleSAC):
         + APPLE_PARAMETERS_DOC
     )
 
-    control = "random"
+    trains_actor = False
+
+    def _control_actions(
+        self, policy_actions: np.ndarray, history: dict[str, np.ndarray], steps: np.ndarray
+    ) -> np.ndarray:
+        return np.random.uniform(-1.0, 1.0, size=policy_actions.shape).astype(np.float32)

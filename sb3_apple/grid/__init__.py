@@ -1,0 +1,3 @@
+from sb3_apple.grid.apple_grid import AppleGrid
+
+__all__ = ["AppleGrid"]

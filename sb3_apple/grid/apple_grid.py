@@ -1,0 +1,55 @@
+"""APPLE-GRID: the APPLE-SAC configuration with a fixed grid-search motion."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
+from sb3_apple.common.grid import grid_actions, position_key
+from sb3_apple.sac.apple_sac import AppleSAC
+
+
+class AppleGrid(AppleSAC):
+    __doc__ = (
+        """APPLE-GRID (``grid_policy`` in the paper's data; the CircleSquare baselines figure).
+
+    The sensor follows a fixed serpentine: from its start to the closest corner, then vertical sweeps column by column
+    towards the opposite side, as many columns as the episode's path length allows (step size times step limit). The
+    motion depends on the start position only, never on what is sensed; the backbone and the prediction head train
+    as in AppleSAC, the actor does not. It works for any env with a 2D relative-motion action and a position
+    observation (a ``*pos*`` Box, normalized to [-1, 1]).
+
+    :param grid_step_length: How far (in the position observation's units) a unit action moves the sensor in one step;
+        read from the env's ``max_step_length`` when not given.
+    """
+        + APPLE_PARAMETERS_DOC
+    )
+
+    trains_actor = False
+
+    def __init__(self, env: Any, grid_step_length: float | None = None, **kwargs: Any):
+        self.grid_step_length = grid_step_length
+        super().__init__(env, **kwargs)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.grid_position_key = position_key(self.observation_space)
+        if self.grid_step_length is None:
+            if self.env is None:
+                raise ValueError("AppleGrid needs grid_step_length=... when it has no env to read it from.")
+            try:
+                self.grid_step_length = float(self.env.get_attr("max_step_length")[0])
+            except AttributeError:
+                raise ValueError(
+                    "The env has no max_step_length; pass grid_step_length=<position change of a unit action>."
+                ) from None
+
+    def _control_actions(
+        self, policy_actions: np.ndarray, history: dict[str, np.ndarray], steps: np.ndarray
+    ) -> np.ndarray:
+        positions = history[self.grid_position_key]
+        rows = np.arange(len(steps))
+        start, current = positions[:, 0, :2], positions[rows, steps, :2]
+        return grid_actions(start, current, steps, self.grid_step_length, self.max_episode_steps)
