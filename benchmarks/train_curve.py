@@ -32,6 +32,8 @@ METHODS: dict[str, tuple[type, dict[str, Any], bool]] = {
     "grid_policy": (AppleGrid, {}, False),
     "crossq_lstm": (AppleCrossQ, {"backbone": "lstm"}, False),
     "sac_lstm": (AppleSAC, {"backbone": "lstm"}, False),
+    "crossq_pure_rl": (AppleCrossQ, {"pure_rl": True}, False),
+    "sac_pure_rl": (AppleSAC, {"pure_rl": True}, False),
     "crossq_sparse": (AppleCrossQ, {}, True),
     "sac_sparse": (AppleSAC, {}, True),
 }

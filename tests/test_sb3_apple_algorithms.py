@@ -281,3 +281,20 @@ def test_grid_actions_ignore_what_is_sensed_and_it_trains(tmp_path):
     assert model.n_critic_updates > 0
     model.save(tmp_path / "grid")
     assert AppleGrid.load(tmp_path / "grid").grid_step_length == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_pure_rl_learns_the_prediction_from_the_reward_only(algorithm, tmp_path):
+    model = algorithm("CircleSquare-v0", pure_rl=True, schedule_horizon=5000, **SMALL)
+    assert model.policy.action_space.shape == (4,)  # 2 motion + 2 logits
+    model.learn(160)
+    assert model.replay_buffer.actions.shape[-1] == 4
+    # the supervised loss never reached the prediction head (it is unused) or anything else
+    assert all(p.grad is None for p in model.policy.prediction_head.parameters())
+    assert "train/prediction_loss" not in model.logger.name_to_value
+    observation = model.env.reset()
+    action, _ = model.predict(observation, deterministic=True)
+    assert action["action"].shape == (2, 2) and action["prediction"].shape == (2, 2)
+    assert np.all(np.abs(action["prediction"]) <= 10.0)
+    model.save(tmp_path / "pure")
+    assert algorithm.load(tmp_path / "pure").pure_rl

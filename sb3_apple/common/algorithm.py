@@ -27,6 +27,7 @@ from sb3_apple.common.torch_layers import uses_vision_encoder
 from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env
 
 EPISODE_STATS_WINDOW = 100
+PURE_RL_PREDICTION_SCALE = 10.0  # our choice: logits in [-10, 10] span probabilities from 2e-9 to 1 - 2e-9
 
 
 def masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -60,6 +61,7 @@ class AppleAlgorithm:
         env_kwargs: dict[str, Any] | None = None,
         schedule_horizon: int | None = None,
         backbone: str = "transformer",
+        pure_rl: bool = False,
         buffer_size: int | None = None,
         transformer_kwargs: dict[str, Any] | None = None,
         vit_kwargs: dict[str, Any] | None = None,
@@ -75,6 +77,7 @@ class AppleAlgorithm:
         vec_env, preset = self._resolve(env, n_envs, env_kwargs, preset_overrides)
         self._init_apple_state(preset, backbone, schedule_horizon, transformer_kwargs, vit_kwargs)
         self.buffer_size_override = buffer_size
+        self.pure_rl = pure_rl
         super().__init__(
             policy=self.apple_policy_class,
             env=vec_env,
@@ -163,10 +166,19 @@ class AppleAlgorithm:
             "weight_decay": self.preset.weight_decay,
             **{key: value for key, value in (self.policy_kwargs or {}).items() if key != "use_sde"},
         }
-        self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs)
+        self.inner_action_dim = int(np.prod(self.action_space.shape))
+        policy_action_space = self.action_space
+        if self.pure_rl:
+            # PURE-RL: the prediction is part of the action, squashed to [-1, 1] and scaled to logits/values.
+            extra = self.target_layout.prediction_dim
+            policy_action_space = gym.spaces.Box(
+                np.concatenate([self.action_space.low, -np.ones(extra)]).astype(np.float32),
+                np.concatenate([self.action_space.high, np.ones(extra)]).astype(np.float32),
+            )
+        self.policy = self.policy_class(self.observation_space, policy_action_space, self.lr_schedule, **self.policy_kwargs)
         self.policy = self.policy.to(self.device)
         self.actor, self.critic = self.policy, self.policy  # SB3 expects these aliases
-        self.target_entropy = -float(np.prod(self.action_space.shape))
+        self.target_entropy = -float(np.prod(policy_action_space.shape))
         # The temperature starts at 1 (log 0) and follows the critic's learning rate, as in the authors' code.
         self.log_ent_coef = torch.zeros(1, device=self.device, requires_grad=True)
         self.ent_coef_optimizer = torch.optim.AdamW(
@@ -185,7 +197,7 @@ class AppleAlgorithm:
         return EpisodeReplayBuffer(
             buffer_size,
             self.observation_space,
-            int(np.prod(self.action_space.shape)),
+            int(np.prod(self.policy.action_space.shape)),
             self.target_layout,
             self.max_episode_steps,
             self.n_envs,
@@ -292,15 +304,22 @@ class AppleAlgorithm:
             # Causal: h at index t depends on o_0..o_t only, so the unused tail of the history is harmless.
             states = self.policy.backbone(sequences)[torch.as_tensor(rows), torch.as_tensor(lengths)]
             actions, _ = self.policy.sample_action(states, deterministic)
-            predictions = self.policy.prediction_head(states)
+            predictions = self._predictions(states, actions)
         state["lengths"] = lengths + 1
-        actions = self._control_actions(actions.cpu().numpy(), state["observations"], lengths)
-        action = self.policy.unscale_action(actions)
+        actions = actions.cpu().numpy()[:, : self.inner_action_dim]
+        actions = self._control_actions(actions, state["observations"], lengths)
+        action = self._unscale_inner(actions)
         prediction = predictions.cpu().numpy().reshape((num_envs, *self.target_layout.prediction_shape))
         full_action = {"action": action, "prediction": prediction}
         if single:
             full_action = {key: value[0] for key, value in full_action.items()}
         return full_action, state
+
+    def _predictions(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """The predictions made at ``states``: the prediction head's, or (PURE-RL) the tail of the actions."""
+        if self.pure_rl:
+            return actions[..., self.inner_action_dim :] * PURE_RL_PREDICTION_SCALE
+        return self.policy.prediction_head(states)
 
     def _control_actions(
         self, policy_actions: np.ndarray, history: dict[str, np.ndarray], steps: np.ndarray
@@ -309,15 +328,27 @@ class AppleAlgorithm:
         unless a fixed-control baseline overrides this."""
         return policy_actions
 
+    def _unscale_inner(self, scaled: np.ndarray) -> np.ndarray:
+        """Actions in [-1, 1] -> the env's inner action bounds (SB3's convention for squashed policies)."""
+        low, high = self.action_space.low, self.action_space.high
+        return (low + 0.5 * (scaled + 1.0) * (high - low)).astype(np.float32)
+
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
     ) -> tuple[dict[str, np.ndarray], np.ndarray]:
         full_action, self._rollout_state = self.predict(self._last_obs, self._rollout_state)
-        scaled_action = self.policy.scale_action(full_action["action"])
+        low, high = self.action_space.low, self.action_space.high
+        scaled_action = (2.0 * (full_action["action"] - low) / (high - low) - 1.0).astype(np.float32)
+        if self.pure_rl:
+            flat_prediction = full_action["prediction"].reshape(len(scaled_action), -1)
+            scaled_action = np.concatenate([scaled_action, flat_prediction / PURE_RL_PREDICTION_SCALE], axis=1)
         if self.num_timesteps < learning_starts and self.trains_actor:
             # Warm-up: uniform actions, while the env still scores the (untrained) predictions.
             scaled_action = np.random.uniform(-1.0, 1.0, size=scaled_action.shape).astype(np.float32)
-            full_action["action"] = self.policy.unscale_action(scaled_action)
+            full_action["action"] = self._unscale_inner(scaled_action[:, : self.inner_action_dim])
+            if self.pure_rl:
+                prediction = scaled_action[:, self.inner_action_dim :] * PURE_RL_PREDICTION_SCALE
+                full_action["prediction"] = prediction.reshape(full_action["prediction"].shape)
         return full_action, scaled_action
 
     def _store_transition(
@@ -396,7 +427,10 @@ class AppleAlgorithm:
         with torch.no_grad():
             # 2. Recompute the reward with the current prediction head: the prediction from h_t (o_0..o_t) is scored
             #    against targets[:, t], the label of step t, by the env's own loss, weighted by w_t (weights[:, t]).
-            prediction_loss_now = layout.torch_loss(policy.prediction_head(states), batch.targets, batch.weights)
+            # (PURE-RL scores the prediction stored in the action, so the reward is the one the env gave.)
+            prediction_loss_now = layout.torch_loss(
+                self._predictions(states, batch.actions), batch.targets, batch.weights
+            )
             rewards = batch.base_rewards - prediction_loss_now
             next_actions, next_log_prob = policy.sample_action(next_states)
 
@@ -424,10 +458,13 @@ class AppleAlgorithm:
             return
         for _ in range(self.preset.actor_steps_per_round):
             states = policy.backbone(batch.observations)[:, :-1]  # the backbone moved with the step before
-            weighted_mask = mask * batch.weights
-            step_losses = layout.torch_loss(policy.prediction_head(states), batch.targets, batch.weights)
-            prediction_loss = (step_losses * mask).sum() / weighted_mask.sum().clamp_min(1.0)
-            self._record("prediction_loss", prediction_loss)
+            if self.pure_rl:  # the label reaches PURE-RL through the reward only
+                prediction_loss = torch.zeros((), device=self.device)
+            else:
+                weighted_mask = mask * batch.weights
+                step_losses = layout.torch_loss(policy.prediction_head(states), batch.targets, batch.weights)
+                prediction_loss = (step_losses * mask).sum() / weighted_mask.sum().clamp_min(1.0)
+                self._record("prediction_loss", prediction_loss)
             if not self.trains_actor:  # fixed control: only the predictor (and the backbone) learn here
                 policy.actor_optimizer.zero_grad(set_to_none=True)
                 prediction_loss.backward()

@@ -9,6 +9,8 @@ APPLE_PARAMETERS_DOC = """
         ``total_timesteps`` of the first ``learn`` call, so that a run stopped early or resumed keeps its schedule.
     :param backbone: The temporal model: ``"transformer"`` (the paper's causal transformer) or ``"lstm"`` (the LSTM
         ablation, ``*_lstm`` in the paper's data); the per-step encoder is the same.
+    :param pure_rl: PURE-RL (``*_pure_rl`` in the paper's data): the prediction becomes part of the RL action
+        (squashed to [-1, 1], times 10), learned from the loss in the reward only; no supervised prediction loss.
     :param buffer_size: Replay capacity in transitions; default: 3M with a vision encoder, else the whole run.
     :param transformer_kwargs: Overrides of the causal transformer (``model_dim``, ``num_layers``, ...).
     :param vit_kwargs: Overrides of the ViT encoder (``patch_size``, ``width``, ...).
