@@ -210,6 +210,9 @@ class CausalTransformer(nn.Module):
 class LSTMTemporalModel(nn.Module):
     """An LSTM over the steps of an episode, as the paper's LSTM ablation (causal by construction).
 
+    The paper gives no hyperparameters for it; ours: one layer of width 128 (the transformer's width), trained with
+    the preset of the algorithm it replaces the transformer in.
+
     :param input_dim: Width of the per-step embeddings.
     :param hidden_dim: LSTM width (128, the transformer's width, by default).
     :param num_layers: Stacked LSTM layers.
