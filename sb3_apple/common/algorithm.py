@@ -396,7 +396,7 @@ class AppleAlgorithm:
         batch: EpisodeBatch,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``Q_j(h_t, a_t)`` with gradient and ``Q_j(h_{t+1}, a')`` without, both ``(n_critics, N)``."""
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} must define how its critics value states (see AppleCrossQ).")
 
     def _after_critic_step(self) -> None:
         """Hook after each critic optimizer step (SAC: Polyak-update the target networks)."""
