@@ -171,10 +171,10 @@ def test_logged_metrics(tmp_path):
 
 
 def test_ap_gym_circle_square_trains():
-    ap_gym = pytest.importorskip("ap_gym")
     import gymnasium as gym
 
-    saved = dict(gym.registry)
+    saved = dict(gym.registry)  # before the import: importing ap_gym registers its ids over ours
+    ap_gym = pytest.importorskip("ap_gym")
     try:
         ap_gym.register_envs()  # another test may have restored our registrations over ap_gym's
         env = ap_gym.make_vec("CircleSquare-v0", num_envs=2)
