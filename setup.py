@@ -29,6 +29,9 @@ setup(
         "gymnasium>=1.4",
         "numpy>=2.4",
         "trimesh>=5.2",
+        "shapely>=2.2",  # digit strokes and the wrench as polygons
+        "mapbox-earcut>=2.1",  # trimesh's triangulation when it extrudes those polygons
+        "scikit-image>=0.26",  # skeletonize: digits redrawn as strokes of a chosen width
         "opencv-python-headless>=5.1",
         "tensorboard>=2.22",
         "scikit-learn>=1.9",
@@ -36,7 +39,9 @@ setup(
         "rich>=15.0",  # with tqdm: SB3's progress bar
     ],
     extras_require={
-        "test": ["pytest>=9.2", "matplotlib>=3.11", "imageio>=2.38", "imageio-ffmpeg>=0.8"],
+        "test": ["pytest>=9.2", "matplotlib>=3.11", "imageio>=2.38", "imageio-ffmpeg>=0.8", "h5py>=3.16"],
+        "hdf5": ["h5py>=3.16"],  # HAM's objects.hdf5 for MHSB
+        "taxim": ["taxim[jax-cpu]>=1.4.1"],  # sensor="taxim"
         "benchmarks": ["matplotlib>=3.11"],
         "video": ["imageio>=2.38", "imageio-ffmpeg>=0.8"],
         "sweep": ["ray>=2.60"],

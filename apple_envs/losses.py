@@ -95,13 +95,15 @@ class CrossEntropyLoss(LossFn):
 class MSELoss(LossFn):
     """Mean squared error over the last axis, divided by the blind-guess error ``mean(target_std**2)`` when known.
 
-    Metric: ``error``, the Euclidean distance between prediction and target in target units.
+    Metric: ``error``, the Euclidean distance between prediction and target in target units times ``error_scale``.
 
     :param target_std: Standard deviation of the targets (scalar or per component). The best blind guess under the MSE
         is the target mean, whose expected loss is ``mean(target_std**2)``; ``None`` leaves the loss unnormalized.
+    :param error_scale: Converts the ``error`` metric to the task's units, e.g. cm^3 per unit of a z-scored volume.
     """
 
-    def __init__(self, target_std: float | np.ndarray | None = None):
+    def __init__(self, target_std: float | np.ndarray | None = None, error_scale: float = 1.0):
+        self.error_scale = error_scale
         if target_std is None:
             self.scale = 1.0
         else:
@@ -121,8 +123,32 @@ class MSELoss(LossFn):
         self, prediction: np.ndarray, target: np.ndarray, batch_shape: tuple[int, ...] = ()
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         residual = np.asarray(prediction, dtype=np.float64) - np.asarray(target, dtype=np.float64)
-        metrics = {"error": np.linalg.norm(residual, axis=-1).astype(np.float32)}
+        metrics = {"error": (np.linalg.norm(residual, axis=-1) * self.error_scale).astype(np.float32)}
         return np.mean(residual**2, axis=-1) * self.scale, metrics
+
+
+class PoseLoss(MSELoss):
+    """MSE on a planar pose encoded as ``(x / s, y / s, cos yaw, sin yaw)``, with the pose errors as metrics.
+
+    Metrics: ``linear_error`` (cm) between the predicted and the true position, and ``angular_error`` (degrees)
+    between the true yaw and the yaw ``atan2(sin, cos)`` of the prediction.
+
+    :param position_scale: ``s``, the metres that one unit of the position components stands for.
+    """
+
+    def __init__(self, position_scale: float):
+        super().__init__()
+        self.position_scale = position_scale
+
+    def numpy_loss_and_metrics(
+        self, prediction: np.ndarray, target: np.ndarray, batch_shape: tuple[int, ...] = ()
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        loss, _ = super().numpy_loss_and_metrics(prediction, target, batch_shape)
+        prediction, target = np.asarray(prediction, dtype=np.float64), np.asarray(target, dtype=np.float64)
+        linear = np.linalg.norm(prediction[..., :2] - target[..., :2], axis=-1) * self.position_scale * 100
+        yaw_difference = np.arctan2(prediction[..., 3], prediction[..., 2]) - np.arctan2(target[..., 3], target[..., 2])
+        angular = np.abs(np.degrees(np.angle(np.exp(1j * yaw_difference))))
+        return loss, {"linear_error": linear.astype(np.float32), "angular_error": angular.astype(np.float32)}
 
 
 class ZeroLoss(LossFn):

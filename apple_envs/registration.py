@@ -19,6 +19,10 @@ from apple_envs.wrappers import SparseLabelVectorWrapper
 NAMESPACE = "apple_envs"
 _CIRCLE_SQUARE = "apple_envs.glimpse.circle_square:CircleSquareVectorEnv"
 _CIFAR10 = "apple_envs.glimpse.glimpse_env:CIFAR10VectorEnv"
+_TACTILE_MNIST = "apple_envs.tactile.tactile_env:TactileMNISTVectorEnv"
+_TACTILE_VOLUME = "apple_envs.tactile.tactile_env:TactileMNISTVolumeVectorEnv"
+_TOOLBOX = "apple_envs.tactile.tactile_env:ToolboxVectorEnv"
+_MHSB = "apple_envs.tactile.mhsb:MHSBVectorEnv"
 
 # id -> (batched env class, constructor arguments)
 ENVS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -32,6 +36,16 @@ ENVS: dict[str, tuple[str, dict[str, Any]]] = {
     "CIFAR10-v0": (_CIFAR10, {"split": "train"}),
     "CIFAR10-train-v0": (_CIFAR10, {"split": "train"}),
     "CIFAR10-test-v0": (_CIFAR10, {"split": "test"}),
+    "TactileMNIST-v0": (_TACTILE_MNIST, {"split": "train"}),
+    "TactileMNIST-train-v0": (_TACTILE_MNIST, {"split": "train"}),
+    "TactileMNIST-test-v0": (_TACTILE_MNIST, {"split": "test"}),
+    "TactileMNISTVolume-v0": (_TACTILE_VOLUME, {"split": "train"}),
+    "TactileMNISTVolume-train-v0": (_TACTILE_VOLUME, {"split": "train"}),
+    "TactileMNISTVolume-test-v0": (_TACTILE_VOLUME, {"split": "test"}),
+    "Toolbox-v0": (_TOOLBOX, {}),
+    "MHSB-v0": (_MHSB, {}),
+    # The name of the same task in the authors' code and in the paper's data
+    "HAMTactileClassification-v0": (_MHSB, {}),
 }
 
 

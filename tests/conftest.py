@@ -1,3 +1,5 @@
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +12,9 @@ CIFAR_RECORDS_PER_FILE = 4
 
 # The networks of the tests are tiny: one thread avoids oversubscribing CI's two cores.
 torch.set_num_threads(1)
+
+# The tactile objects are built once per test session into a fresh cache, never into the user's own.
+os.environ["APPLE_ENVS_CACHE"] = tempfile.mkdtemp(prefix="apple_envs_cache_")
 
 
 def write_cifar10_binary(path: Path, images: np.ndarray, labels: np.ndarray) -> None:

@@ -99,9 +99,10 @@ def test_seeded_determinism(env_id):
     for a, b in zip(obs_a, obs_b):
         for key in a:
             np.testing.assert_array_equal(a[key], b[key])
+    # Another seed starts other episodes (some tasks show nothing before the first touch, so compare the rollout).
     env = gym.make(env_id)
-    other = env.reset(seed=12)[0]
-    assert not all(np.array_equal(other[key], obs_a[0][key]) for key in other)
+    other = [env.reset(seed=12)[0]] + [env.step(action)[0] for action in rollout_actions(env, 3, seed=5)]
+    assert not all(np.array_equal(o[key], a[key]) for o, a in zip(other, obs_a) for key in o)
 
 
 @pytest.mark.parametrize("num_envs", [1, 3])

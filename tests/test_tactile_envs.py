@@ -1,0 +1,402 @@
+"""The tactile suite: objects, loaders, the simulated sensors, and the TactileMNIST, Volume, Toolbox and MHSB tasks.
+
+The protocol checks of every registered id (check_env, step limits, determinism, make_vec) are in test_protocol.py.
+"""
+
+import gzip
+import importlib.util
+import struct
+from pathlib import Path
+
+import cv2
+import gymnasium as gym
+import numpy as np
+import pytest
+import trimesh
+
+from apple_envs.tactile import objects as obj
+from apple_envs.tactile.mhsb import GRID_SIZE, MHSBVectorEnv, generate_mhsb_table, load_ham_objects
+from apple_envs.tactile.sensor import GEL_INDENTATION, GelSightMini, PressureArray, crop_height_map
+from apple_envs.tactile.tactile_env import (
+    TactileMNISTVectorEnv,
+    TactileMNISTVolumeVectorEnv,
+    ToolboxVectorEnv,
+    wrench_mesh,
+)
+
+TACTILE_IDS = ["TactileMNIST-v0", "TactileMNIST-test-v0", "TactileMNISTVolume-v0", "Toolbox-v0", "MHSB-v0"]
+
+
+def zero_action(env, num_envs: int = 1) -> dict:
+    return {
+        "action": np.zeros((num_envs, 2), np.float32),
+        "prediction": np.zeros((num_envs, *env.single_prediction_space.shape), np.float32),
+    }
+
+
+# -------------------------------------------------------------------------------------------------------- the sensor
+def step_patch(height: float = 0.004, shape=(64, 64)) -> np.ndarray:
+    patch = np.zeros(shape, np.float32)
+    patch[:, shape[1] // 2 :] = height
+    return patch
+
+
+@pytest.mark.parametrize("output", ["rgb", "depth"])
+def test_flat_press_is_empty_and_an_edge_is_not(output):
+    sensor = GelSightMini(output=output)
+    for level in (0.0, 0.003):  # the bare plate, and the flat top of a digit
+        image, surface = sensor.render(np.full(sensor.render_size, level, np.float32))
+        np.testing.assert_array_equal(image, sensor.empty_image)
+        assert surface == pytest.approx(level - GEL_INDENTATION)
+    image, surface = sensor.render(step_patch())
+    assert surface == pytest.approx(0.004 - GEL_INDENTATION)
+    difference = np.abs(image.astype(np.float64) - sensor.empty_image.astype(np.float64))
+    assert difference.max() > (40 if output == "rgb" else 0.9)
+    # Only the edge shows in RGB: half the image (plate, not touched) and the pressed top both look like the flat gel.
+    if output == "rgb":
+        columns_with_signal = np.flatnonzero(difference.max(axis=(0, 2)) > 5)
+        assert 8 <= columns_with_signal.min() and columns_with_signal.max() <= 24
+
+
+def test_crop_follows_the_object_and_sensor_pose():
+    resolution = 1e-3
+    heights = np.zeros((41, 41), np.float32)
+    heights[:20, 21:] = 1.0  # the +x, +y quadrant of the object frame (rows run against y)
+    surface = (0.02, 0.02)
+
+    def mean_quadrants(object_pose, sensor_pose):
+        patch = crop_height_map(heights, resolution, np.array(object_pose), np.array(sensor_pose), surface, (20, 20))
+        return patch[:10, 10:].mean(), patch[:10, :10].mean(), patch[10:, :10].mean(), patch[10:, 10:].mean()
+
+    # top-right, top-left, bottom-left, bottom-right of the sensor image
+    np.testing.assert_allclose(mean_quadrants([0, 0, 0], [0, 0, 0]), [1, 0, 0, 0], atol=0.1)
+    # the object turned by +90 degrees: its +x,+y quadrant now lies at -x,+y on the plate
+    np.testing.assert_allclose(mean_quadrants([0, 0, np.pi / 2], [0, 0, 0]), [0, 1, 0, 0], atol=0.1)
+    # the object moved by +1 cm in x: centred on its corner, the sensor sees the quadrant at the image's top right...
+    np.testing.assert_allclose(mean_quadrants([0.01, 0, 0], [0.01, 0, 0]), [1, 0, 0, 0], atol=0.1)
+    # ...and a sensor 1.5 cm further right is entirely off the object's quadrant edge in x but not in y
+    patch = crop_height_map(heights, resolution, np.zeros(3), np.array([0.015, 0.0, 0.0]), surface, (20, 20))
+    assert patch[:8].mean() > 0.5 and patch[12:].mean() == 0.0
+
+
+def test_pressure_array_is_normalized_and_sees_shape():
+    sensor = PressureArray()
+    flat = sensor.render(np.zeros((200, 200), np.float32), 5e-4, np.zeros(3), np.zeros(3))
+    np.testing.assert_allclose(flat, 1.0)  # a flat surface presses every taxel fully
+    image = sensor.render(step_patch(0.01, (200, 200)), 5e-4, np.zeros(3), np.zeros(3))
+    assert image.shape == (16, 16) and image.min() == 0.0 and image.max() == pytest.approx(1.0)
+    assert np.all(image[:, :7] == 0) and np.all(image[:, 9:] == 1)
+
+
+# ---------------------------------------------------------------------------------------------------------- objects
+def test_digits_are_thin_strokes_and_volumes_match_the_height_maps():
+    images, labels = obj.sklearn_digits("train")
+    objects = obj.digit_object_set(images[:10], labels[:10], obj.DigitStyle(), seed=0)
+    for k in range(len(objects)):
+        heights = objects.heights(k)
+        # the volume under the height map is the trimesh volume of the extruded strokes
+        assert heights.sum() * objects.resolution**2 == pytest.approx(objects.volumes[k], rel=0.03)
+        assert heights.max() == pytest.approx(0.004, rel=0.01)
+        occupied = heights > 0
+        assert max(objects.half_extents(k)) * 2 <= 0.1 + 2 * objects.resolution
+        # strokes, not blobs: the inked area is a small part of the bounding box, and erosion by a 1.25 cm disk
+        # (wider than any stroke) leaves only specks where strokes join
+        assert occupied.mean() < 0.5
+        disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (int(0.0125 / objects.resolution),) * 2)
+        assert cv2.erode(occupied.astype(np.uint8), disk).sum() < 0.02 * occupied.sum()
+
+
+def test_train_and_test_digits_are_disjoint():
+    train_images, _ = obj.sklearn_digits("train")
+    test_images, test_labels = obj.sklearn_digits("test")
+    assert len(train_images) + len(test_images) == 1797 and len(test_images) == obj.SKLEARN_TEST_SIZE
+    train_rows = {image.tobytes() for image in train_images}
+    assert not any(image.tobytes() in train_rows for image in test_images)
+    assert set(test_labels) == set(range(10))
+    with pytest.raises(ValueError, match="split"):
+        obj.sklearn_digits("validation")
+
+
+def test_volume_targets_are_z_scored_trimesh_volumes():
+    train = TactileMNISTVolumeVectorEnv(1, max_objects=40)
+    test = TactileMNISTVolumeVectorEnv(1, split="test", max_objects=40)
+    assert test.volume_mean_cm3 == train.volume_mean_cm3 and test.volume_std_cm3 == train.volume_std_cm3
+    volumes_cm3 = train.objects.volumes * 1e6
+    assert volumes_cm3.std() > 1.0  # sizes and heights vary, so the volumes spread over cm^3
+    train.reset(seed=0)
+    for _ in range(5):
+        target = train._prediction_target()[0, 0]
+        assert target * train.volume_std_cm3 + train.volume_mean_cm3 == pytest.approx(
+            volumes_cm3[train.object_indices[0]], rel=1e-5
+        )
+        # the error metric is in cm^3: predicting the mean is off by exactly the volume's distance to it
+        _, _, _, _, info = train.step(zero_action(train))
+        assert info["prediction"]["metrics"]["error"][0] == pytest.approx(abs(target) * train.volume_std_cm3, rel=1e-5)
+        train.reset()
+
+
+def test_toolbox_target_round_trips_to_the_pose_and_the_wrench_is_asymmetric():
+    mesh = wrench_mesh()
+    assert mesh.is_watertight and mesh.extents[0] == pytest.approx(0.24, abs=1e-3)
+    env = ToolboxVectorEnv(2)
+    env.reset(seed=4)
+    for _ in range(3):
+        env.step(zero_action(env, 2))
+        pose = ToolboxVectorEnv.pose_from_target(env._prediction_target())
+        np.testing.assert_allclose(pose[:, :2], env.object_poses[:, :2], atol=1e-6)
+        np.testing.assert_allclose(np.angle(np.exp(1j * (pose[:, 2] - env.object_poses[:, 2]))), 0.0, atol=1e-5)
+    heights = env.objects.heights(0)
+    assert not np.array_equal(heights, heights[:, ::-1])  # jaw and ring tell the ends apart
+    # perfect prediction has zero error; a flipped wrench is 180 degrees off
+    target = env._prediction_target()
+    _, metrics = env.loss_fn.numpy_loss_and_metrics(target, target)
+    np.testing.assert_allclose(metrics["linear_error"], 0.0, atol=1e-4)
+    flipped = target.copy()
+    flipped[:, 2:] *= -1
+    _, metrics = env.loss_fn.numpy_loss_and_metrics(flipped, target)
+    np.testing.assert_allclose(metrics["angular_error"], 180.0, atol=1e-3)
+
+
+def test_object_cache_is_versioned_and_rebuilt_when_corrupt(tmp_path, monkeypatch):
+    monkeypatch.setenv("APPLE_ENVS_CACHE", str(tmp_path))
+    monkeypatch.setattr(obj, "_LOADED", {})
+    builds = []
+
+    def build():
+        builds.append(1)
+        return obj.mesh_object_set([trimesh.creation.box((0.02, 0.01, 0.003))], np.zeros(1, np.int64))
+
+    first = obj.cached_object_set("box", build)
+    assert len(builds) == 1 and len(list((tmp_path / f"v{obj.CACHE_VERSION}").glob("*.npz"))) == 1
+    monkeypatch.setattr(obj, "_LOADED", {})
+    again = obj.cached_object_set("box", build)
+    assert len(builds) == 1
+    np.testing.assert_array_equal(first.height_maps[0], again.height_maps[0])
+    (cache_file,) = (tmp_path / f"v{obj.CACHE_VERSION}").glob("*.npz")
+    cache_file.write_bytes(cache_file.read_bytes()[:100])  # a truncated write
+    monkeypatch.setattr(obj, "_LOADED", {})
+    rebuilt = obj.cached_object_set("box", build)
+    assert len(builds) == 2
+    np.testing.assert_array_equal(rebuilt.height_maps[0], first.height_maps[0])
+    with pytest.raises(ValueError, match="Could not read the object cache"):
+        cache_file.write_bytes(b"not a zip")
+        obj.ObjectSet.load(cache_file)
+
+
+# ----------------------------------------------------------------------------------------------------------- loaders
+def write_idx(path: Path, array: np.ndarray, compress: bool = False) -> None:
+    header = struct.pack(">BBBB", 0, 0, 0x08, array.ndim) + struct.pack(f">{array.ndim}I", *array.shape)
+    data = header + array.astype(np.uint8).tobytes()
+    path.write_bytes(gzip.compress(data) if compress else data)
+
+
+@pytest.fixture
+def mnist_dir(tmp_path) -> Path:
+    """Tiny MNIST IDX files: the training set gzipped, the test set not."""
+    rng = np.random.default_rng(0)
+    for (images_name, labels_name), count, compress in (
+        (obj.MNIST_FILES["train"], 6, True),
+        (obj.MNIST_FILES["test"], 4, False),
+    ):
+        images = np.zeros((count, 28, 28), np.uint8)
+        for k in range(count):  # a bar at a random place, so that every image has ink
+            row = rng.integers(4, 20)
+            images[k, row : row + 4, 6:22] = 255
+        suffix = ".gz" if compress else ""
+        write_idx(tmp_path / f"{images_name}{suffix}", images, compress)
+        write_idx(tmp_path / f"{labels_name}{suffix}", np.arange(count) % 10, compress)
+    return tmp_path
+
+
+def test_mnist_idx_loader_reads_gzipped_and_plain_files(mnist_dir):
+    train_images, train_labels = obj.mnist_idx_digits(mnist_dir, "train")
+    test_images, test_labels = obj.mnist_idx_digits(mnist_dir, "test")
+    assert train_images.shape == (6, 28, 28) and test_images.shape == (4, 28, 28)
+    np.testing.assert_array_equal(train_labels, np.arange(6))
+    env = TactileMNISTVectorEnv(2, split="test", mnist_dir=mnist_dir)
+    assert len(env.objects) == 4
+    observation, _ = env.reset(seed=0)
+    assert observation["sensor_img"].shape == (2, 32, 32, 3)
+
+
+def test_idx_loader_errors_name_the_file_and_the_format(mnist_dir):
+    images_path = mnist_dir / obj.MNIST_FILES["test"][0]
+    data = images_path.read_bytes()
+    images_path.write_bytes(data[:-10])
+    with pytest.raises(ValueError, match=r"t10k-images-idx3-ubyte.*truncated or corrupt"):
+        obj.mnist_idx_digits(mnist_dir, "test")
+    images_path.write_bytes(b"\x89PNG not idx at all")
+    with pytest.raises(ValueError, match=r"t10k-images-idx3-ubyte is not an IDX file"):
+        obj.read_idx(images_path)
+    images_path.unlink()
+    with pytest.raises(FileNotFoundError, match="t10k-images-idx3-ubyte"):
+        obj.mnist_idx_digits(mnist_dir, "test")
+    (mnist_dir / (obj.MNIST_FILES["train"][0] + ".gz")).write_bytes(b"\x1f\x8b broken gzip")
+    with pytest.raises(ValueError, match="not a readable gzip file"):
+        obj.mnist_idx_digits(mnist_dir, "train")
+
+
+def test_mesh_folder_loader_feeds_the_same_pipeline(tmp_path):
+    for name, mesh in (("box", trimesh.creation.box((30, 20, 5))), ("disc", trimesh.creation.cylinder(12, 5))):
+        (tmp_path / name).mkdir()
+        for k in range(3):
+            mesh.export(tmp_path / name / f"{name}_{k}.{['stl', 'obj', 'ply'][k]}")
+    meshes, labels, names = obj.load_mesh_folder(tmp_path)
+    assert names == ["box", "disc"] and list(labels) == [0, 0, 0, 1, 1, 1]
+    assert meshes[0].extents[0] == pytest.approx(0.03)  # millimetres -> metres
+    env = TactileMNISTVectorEnv(1, mesh_dir=tmp_path)
+    assert env.single_prediction_space.shape == (2,) and env.class_names == ["box", "disc"]
+    assert len(env.objects) == 5 and len(TactileMNISTVectorEnv(1, split="test", mesh_dir=tmp_path).objects) == 1
+    box = env.objects.heights(int(np.flatnonzero(env.objects.labels == 0)[0]))
+    assert box.max() == pytest.approx(0.005, rel=0.01)
+    assert (box > 0).sum() * env.objects.resolution**2 == pytest.approx(0.03 * 0.02, rel=0.05)
+
+    (tmp_path / "disc" / "broken.stl").write_bytes(b"solid nothing\nendsolid\n")
+    with pytest.raises(ValueError, match="broken.stl"):
+        obj.load_mesh_folder(tmp_path)
+    with pytest.raises(FileNotFoundError, match="no meshes"):
+        (tmp_path / "empty").mkdir()
+        obj.load_mesh_folder(tmp_path / "empty")
+
+
+# -------------------------------------------------------------------------------------------------------------- envs
+def test_observations_are_in_range_and_the_sensor_moves_as_specified():
+    env = TactileMNISTVectorEnv(3, max_objects=30)
+    observation, _ = env.reset(seed=1)
+    start = env.sensor_xy.copy()
+    action = zero_action(env, 3)
+    action["action"][:] = [[1.0, 0.0], [0.0, -1.0], [0.5, 0.5]]
+    observation, reward, *_ = env.step(action)
+    expected = np.clip(start + 0.015 * action["action"], -env.sensor_limit, env.sensor_limit)
+    np.testing.assert_allclose(env.sensor_xy, expected)
+    np.testing.assert_allclose(reward + 1.0, -1e-3 * np.array([1.0, 1.0, 0.5]), atol=1e-9)  # loss of a blind guess: 1
+    for _ in range(40):
+        observation, *_ = env.step({**action, "action": np.random.default_rng(0).uniform(-1, 1, (3, 2)).astype(np.float32)})
+        assert env.single_observation_space["sensor_img"].dtype == np.uint8
+        for key, space in env.single_observation_space.items():
+            assert all(space.contains(np.asarray(value)) for value in observation[key]), key
+
+
+def test_object_shifts_with_every_touch():
+    env = TactileMNISTVectorEnv(1, max_objects=10)
+    env.reset(seed=2)
+    poses = [env.object_poses[0].copy()]
+    for _ in range(15):
+        env.step(zero_action(env))
+        poses.append(env.object_poses[0].copy())
+    steps = np.diff(np.array(poses), axis=0)
+    assert 0.3e-3 < np.std(steps[:, :2]) < 3e-3 and 0.02 < np.std(steps[:, 2]) < 0.1
+
+
+def test_nan_action_raises():
+    env = gym.make("TactileMNIST-test-v0")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step({"action": np.array([np.nan, 0.0], np.float32), "prediction": np.zeros(10, np.float32)})
+
+
+def grid_touch_features(env: TactileMNISTVectorEnv, grid: np.ndarray) -> np.ndarray:
+    """The images of a fixed grid of touches on every object, placed unturned in the plate's centre."""
+    features = []
+    for k in range(len(env.objects)):
+        heights = env.objects.heights(k)
+        images = [env.sensor.render(env.sensor.depth_patch(heights, env.objects.resolution, np.zeros(3), xy))[0]
+                  for xy in grid]
+        features.append(np.concatenate([image[::4, ::4].ravel() for image in images]).astype(np.float32))
+    return np.array(features)
+
+
+def test_a_fixed_grid_of_touches_carries_the_class():
+    """Information check: 1-nearest-neighbour on the images of 25 touches beats chance (0.1) by a wide margin."""
+    from sklearn.neighbors import KNeighborsClassifier
+
+    grid = np.stack(np.meshgrid(np.linspace(-0.035, 0.035, 5), np.linspace(-0.035, 0.035, 5)), -1).reshape(-1, 2)
+    train = TactileMNISTVectorEnv(1, max_objects=400)
+    test = gym.make("TactileMNIST-test-v0").unwrapped.vector_env
+    classifier = KNeighborsClassifier(1).fit(grid_touch_features(train, grid), train.objects.labels)
+    accuracy = classifier.score(grid_touch_features(test, grid), test.objects.labels)
+    print(f"1-NN accuracy on the test digits: {accuracy:.3f}")
+    assert accuracy > 0.4, accuracy
+
+
+@pytest.mark.parametrize("env_id", TACTILE_IDS)
+def test_render_shows_the_plate_and_the_tactile_image(env_id):
+    env = gym.make_vec(env_id, num_envs=2, render_mode="rgb_array")
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(env.action_space.sample())
+    frames = env.render()
+    assert frames.dtype == np.uint8 and frames.ndim == 4 and frames.shape[0] == 2
+    if env_id != "MHSB-v0":
+        assert frames.shape[2] == 2 * frames.shape[1]  # the top view beside the tactile image
+
+
+# ------------------------------------------------------------------------------------------------------------- MHSB
+def test_mhsb_snaps_actions_to_the_grid_and_returns_the_table_entry():
+    env = MHSBVectorEnv(2)
+    observation, _ = env.reset(seed=0)
+    np.testing.assert_array_equal(observation["sensor_img"], 0.0)
+    np.testing.assert_array_equal(env.grid_index(np.array([[-1.0, 1.0], [0.02, -0.02]])), [[0, 40], [20, 20]])
+    action = {"action": np.array([[-1.0, 1.0], [0.3, -0.6]], np.float32), "prediction": np.zeros((2, 4), np.float32)}
+    observation, reward, *_ = env.step(action)
+    (i0, j0), (i1, j1) = env.grid_index(action["action"])
+    np.testing.assert_array_equal(observation["sensor_img"][0], env.table[env.labels[0], i0, j0])
+    np.testing.assert_array_equal(observation["sensor_img"][1], env.table[env.labels[1], i1, j1])
+    np.testing.assert_allclose(reward, -1.0)  # no action penalty; a uniform guess costs 1
+
+
+def test_mhsb_blocks_differ_locally_but_not_everywhere():
+    table = generate_mhsb_table()
+    assert table.shape == (4, GRID_SIZE, GRID_SIZE, 16, 16) and 0 <= table.min() and table.max() <= 1
+    middle = table[:, GRID_SIZE // 2, GRID_SIZE // 2]
+    for a in range(4):
+        for b in range(a + 1, 4):
+            assert np.abs(middle[a] - middle[b]).max() > 0.2, (a, b)
+    # the ends of the travel see little of the feature, so touches there are ambiguous (what makes the task active)
+    ends = table[:, 0].reshape(4, -1)
+    assert np.abs(ends - ends[:1]).mean() < np.abs(table[:, GRID_SIZE // 2].reshape(4, -1) - table[:1, GRID_SIZE // 2].reshape(1, -1)).mean()
+
+
+@pytest.mark.skipif(importlib.util.find_spec("h5py") is None, reason="h5py is not installed")
+def test_ham_hdf5_loader(tmp_path):
+    import h5py
+
+    rng = np.random.default_rng(0)
+    path = tmp_path / "objects.hdf5"
+    with h5py.File(path, "w") as file:
+        for name in ("b_object", "a_object", "c_object"):
+            file[name] = rng.uniform(0, 1, (5, 7, 256)).astype(np.float32)
+    table, names = load_ham_objects(path)
+    assert names == ["a_object", "b_object", "c_object"] and table.shape == (3, 5, 7, 16, 16)
+    env = MHSBVectorEnv(1, data_file=path)
+    assert env.single_prediction_space.shape == (3,)
+    env.reset(seed=0)
+    observation, *_ = env.step({"action": np.ones((1, 2), np.float32), "prediction": np.zeros((1, 3), np.float32)})
+    np.testing.assert_array_equal(observation["sensor_img"][0], table[env.labels[0], 4, 6])
+
+    with h5py.File(path, "w") as file:
+        file["bad"] = np.zeros((5, 7, 100), np.float32)
+    with pytest.raises(ValueError, match="'bad' has shape"):
+        load_ham_objects(path)
+    path.write_bytes(b"not hdf5")
+    with pytest.raises(ValueError, match="not an HDF5 file"):
+        load_ham_objects(path)
+    with pytest.raises(FileNotFoundError, match="objects.hdf5"):
+        load_ham_objects(tmp_path / "missing" / "objects.hdf5")
+
+
+# ------------------------------------------------------------------------------------------------------------ Taxim
+@pytest.mark.skipif(importlib.util.find_spec("taxim") is None, reason="taxim is not installed")
+def test_taxim_sensor_renders_the_same_touches():
+    from apple_envs.tactile.taxim_sensor import TaximGelSight
+
+    sensor = TaximGelSight()
+    flat, _ = sensor.render(np.zeros(sensor.render_size, np.float32))
+    np.testing.assert_array_equal(flat, sensor.empty_image)
+    edge, surface = sensor.render(step_patch(shape=sensor.render_size))
+    assert edge.dtype == np.uint8 and edge.shape == (32, 32, 3)
+    assert surface == pytest.approx(0.004 - GEL_INDENTATION)
+    assert np.abs(edge.astype(int) - flat.astype(int)).max() > 10
+    env = TactileMNISTVectorEnv(1, max_objects=5, sensor="taxim")
+    observation, _ = env.reset(seed=0)
+    assert observation["sensor_img"].dtype == np.uint8
