@@ -7,8 +7,8 @@
 temperature step (two after every second critic update), as the authors' code counts them. Inputs:
 
 - glimpse: CircleSquare-v0 (5x5 glimpse, no vision encoder), batch = the preset's episodes x 17 steps;
-- tactile: a 32x32x3 uint8 image + a 3-d position per step (the TactileMNIST observation) with 10 classes, so the
-  ViT encoder runs; the images are random, since only their shape matters for speed.
+- tactile: TactileMNIST-v0 (a 32x32x3 uint8 GelSight image + the sensor position per step, 10 classes), so the ViT
+  encoder runs.
 
 "env steps/s" is a full learn() loop at the preset's final UTD (CrossQ 3.5, SAC 4.0/1.5), env stepping included.
 """
@@ -17,18 +17,16 @@ from __future__ import annotations
 
 import argparse
 import time
-from typing import Any
-
 import torch
 
-from apple_envs.testing import RandomImageVectorEnv
+import apple_envs  # noqa: F401  (registers the ids)
 from sb3_apple import AppleCrossQ, AppleSAC
 
 ALGORITHMS = {"crossq": AppleCrossQ, "sac": AppleSAC}
 
 
-def make_env(kind: str) -> Any:
-    return "CircleSquare-v0" if kind == "glimpse" else RandomImageVectorEnv(4)
+def make_env(kind: str) -> str:
+    return "CircleSquare-v0" if kind == "glimpse" else "TactileMNIST-v0"
 
 
 def updates_per_second(algorithm: type, kind: str, device: str, seconds: float) -> tuple[float, int, float]:

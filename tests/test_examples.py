@@ -36,3 +36,8 @@ def test_record_video(tmp_path):
 def test_ap_gym_interop():
     pytest.importorskip("ap_gym")
     assert "final accuracy" in run_example("ap_gym_interop.py", "--steps", "48", "--eval-episodes", "4")
+
+
+def test_tactile_episode_picture(tmp_path):
+    output = run_example("tactile_episode.py", "--out", str(tmp_path / "tactile.png"))
+    assert "wrote" in output and (tmp_path / "tactile.png").stat().st_size > 0

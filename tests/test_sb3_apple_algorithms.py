@@ -1,5 +1,6 @@
 """AppleSAC and AppleCrossQ end to end on CircleSquare: reward recomputation, acting with history, save/load."""
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -190,16 +191,19 @@ def test_ap_gym_circle_square_trains():
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
-def test_vision_preset_trains_on_images(algorithm):
-    from apple_envs.testing import RandomImageVectorEnv
-
-    small = {key: value for key, value in SMALL.items() if key != "n_envs"}
-    model = algorithm(RandomImageVectorEnv(2), schedule_horizon=100_000, buffer_size=4096, **small)
+def test_vision_preset_trains_on_tactile_mnist(algorithm, tmp_path):
+    model = algorithm("TactileMNIST-v0", schedule_horizon=5_000_000, buffer_size=4096, **SMALL)
     assert model.policy.backbone.encoder.has_vision
     assert model.preset.critic_norm == ("batch_renorm" if algorithm is AppleSAC else "batch_norm")
     assert model.preset.lr_schedule == ("cosine" if algorithm is AppleSAC else "constant")
     model.learn(96)
     assert model.n_critic_updates > 0 and model.replay_buffer.observations["sensor_img"].dtype == torch.uint8
+    model.save(tmp_path / "tactile")
+    loaded = algorithm.load(tmp_path / "tactile")
+    test_env = gym.make("TactileMNIST-test-v0")
+    observation, _ = test_env.reset(seed=0)
+    action, state = loaded.predict(observation, deterministic=True)
+    assert test_env.action_space.contains(action)
 
 
 def test_memory_crossq_trains_a_plain_pomdp_through_the_wrapper():
