@@ -13,8 +13,10 @@ from __future__ import annotations
 import argparse
 import ast
 import os
+import socket
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import torch
 
@@ -60,6 +62,42 @@ def truncate_curve(path: Path, last_step: int) -> None:
     os.replace(temporary, path)
 
 
+@contextmanager
+def run_lock(out: Path) -> Iterator[None]:
+    """Hold ``<out>/lock`` while a process trains the run, so that a second sweep on the same folder stops with a
+    clear error instead of training the same checkpoint twice. A lock left by a dead process on this host is taken
+    over; one from another host has to be removed by hand."""
+    out.mkdir(parents=True, exist_ok=True)
+    lock, owner = out / "lock", f"{socket.gethostname()}:{os.getpid()}"
+    try:
+        descriptor = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        host, _, pid = lock.read_text().partition(":")
+        if host != socket.gethostname() or _process_alive(int(pid or 0)):
+            raise RuntimeError(
+                f"{out} is being trained by {host}:{pid} (see {lock}); wait for it, or delete the lock if that process "
+                "is gone."
+            ) from None
+        lock.unlink()
+        descriptor = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    os.write(descriptor, owner.encode())
+    os.close(descriptor)
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return pid > 0
+
+
 def train_run(
     method: str,
     env_id: str,
@@ -74,6 +112,24 @@ def train_run(
     threads: int = 1,
 ) -> Path:
     """Train (or resume) one run to ``steps`` env steps; returns its ``curve.csv``."""
+    with run_lock(out):
+        return _train_run(method, env_id, steps, out, seed, schedule_steps, eval_every, eval_episodes,
+                          checkpoint_every, overrides, threads)
+
+
+def _train_run(
+    method: str,
+    env_id: str,
+    steps: int,
+    out: Path,
+    seed: int,
+    schedule_steps: int | None,
+    eval_every: int,
+    eval_episodes: int,
+    checkpoint_every: int,
+    overrides: dict[str, Any] | None,
+    threads: int,
+) -> Path:
     torch.set_num_threads(threads)
     algorithm, method_kwargs, sparse = METHODS[method]
     train_env = sparse_id(env_id) if sparse else env_id

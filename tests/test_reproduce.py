@@ -1,6 +1,8 @@
 """benchmarks/reproduce.py: a killed sweep resumes without duplicate points; outputs match the reference format."""
 
+import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -77,3 +79,19 @@ def test_plot_glances(tmp_path):
     assert result.returncode == 0, result.stderr
     table = np.loadtxt(tmp_path / "glances.csv", delimiter=",", skiprows=1)
     assert table.shape == (16, 3) and (tmp_path / "glances.png").exists()
+
+
+def test_a_run_trained_by_another_process_is_refused(tmp_path):
+    sys.path.insert(0, str(BENCHMARKS))
+    from train_curve import run_lock
+
+    run = tmp_path / "run"
+    with run_lock(run):
+        with pytest.raises(RuntimeError, match="is being trained by"):
+            with run_lock(run):
+                pass
+    # a lock left behind by a process that died is taken over
+    (run / "lock").write_text(f"{socket.gethostname()}:999999999")
+    with run_lock(run):
+        assert (run / "lock").read_text().endswith(str(os.getpid()))
+    assert not (run / "lock").exists()
