@@ -20,7 +20,8 @@ import apple_envs  # noqa: F401  (registers the ids)
 DEFAULT_IDS = ["CircleSquare-v0", "CircleSquareHideAndSeek-v0", "TactileMNIST-v0", "TactileMNISTVolume-v0", "Toolbox-v0",
                "MHSB-v0"]
 # A later start: a new process that finds the objects in the cache
-WARM_START = "import time, gymnasium as gym, apple_envs; t = time.perf_counter(); gym.make({!r}); print(time.perf_counter() - t)"
+WARM_START = ("import time, gymnasium as gym, apple_envs.tactile, apple_envs.glimpse; t = time.perf_counter(); "
+              "gym.make({!r}); print(time.perf_counter() - t)")
 
 
 def steps_per_second(env: gym.Env | gym.vector.VectorEnv, num_steps: int) -> float:

@@ -139,9 +139,9 @@ class GelSightMini:
         pixel = np.array(self.surface_size) / np.array(self.render_size[::-1])  # (x, y) metres per render pixel
         self.pixel_size = pixel
         self.blur_sigma = (gel_blur / pixel[0], gel_blur / pixel[1])
-        self.light_directions = lighting.directions()
         self.background = np.array(lighting.background, dtype=np.float32)
-        self.gain = lighting.gain
+        self._light_matrix = (lighting.gain * lighting.directions()).astype(np.float32)
+        self._flat_offset = self.background - self._light_matrix[:, 2]
         channels = 3 if output == "rgb" else 1
         self.observation_shape = (*self.image_size, channels)
         self.observation_dtype = np.uint8 if output == "rgb" else np.float32
@@ -166,16 +166,16 @@ class GelSightMini:
         """RGB of the gel for an indentation map (metres): Lambertian coloured lights on its surface normals."""
         # The pressed gel surface is z = -indentation; its normal is (d/dx, d/dy, 1) of the indentation (rows run
         # against y, hence the sign of the y gradient), normalized.
-        grad_x = cv2.Sobel(indentation, cv2.CV_32F, 1, 0, ksize=3) / (8 * self.pixel_size[0])
-        grad_y = -cv2.Sobel(indentation, cv2.CV_32F, 0, 1, ksize=3) / (8 * self.pixel_size[1])
-        inverse_norm = 1.0 / np.sqrt(1.0 + grad_x**2 + grad_y**2)
-        normals = np.stack([grad_x * inverse_norm, grad_y * inverse_norm, inverse_norm], axis=-1)
-        # Relative to the flat gel, so that an even press is exactly the background image.
-        shading = normals @ self.light_directions.T.astype(np.float32) - self.light_directions[:, 2].astype(np.float32)
-        image = self.background + self.gain * shading
+        grad_x = cv2.Sobel(indentation, cv2.CV_32F, 1, 0, ksize=3, scale=1.0 / (8 * self.pixel_size[0]))
+        grad_y = cv2.Sobel(indentation, cv2.CV_32F, 0, 1, ksize=3, scale=-1.0 / (8 * self.pixel_size[1]))
+        inverse_norm = 1.0 / np.sqrt(1.0 + grad_x * grad_x + grad_y * grad_y)
+        normals = cv2.merge([grad_x * inverse_norm, grad_y * inverse_norm, inverse_norm])
+        # n . l per channel (cv2.transform: one 3x3 product per pixel), relative to the flat gel's, so that an even
+        # press is exactly the background image.
+        image = cv2.transform(normals, self._light_matrix)
         if self.supersample > 1:
             image = cv2.resize(image, self.image_size[::-1], interpolation=cv2.INTER_AREA)
-        return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+        return np.clip(np.rint(image + self._flat_offset), 0, 255).astype(np.uint8)
 
     @property
     def empty_image(self) -> np.ndarray:
