@@ -1,0 +1,69 @@
+"""Train AppleSAC or AppleCrossQ on TactileMNIST with evaluation on held-out digits, TensorBoard and checkpoints.
+
+    python examples/train_tactile_mnist.py --algorithm crossq --steps 5000000 --out runs/tactile_mnist
+    tensorboard --logdir runs/tactile_mnist/tb
+
+Run the same command again after an interruption and it resumes from the last checkpoint (model, optimizer, replay
+buffer and schedules), evaluating and checkpointing as before. The paper trains 5M steps; on a CPU expect a few env
+steps per second with the ViT, so use a GPU for full runs.
+"""
+
+import argparse
+from pathlib import Path
+
+from sb3_apple import AppleCrossQ, AppleSAC
+from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback, evaluate_active_perception
+from sb3_apple.common.vec_env import make_active_perception_vec_env
+
+ALGORITHMS = {"crossq": AppleCrossQ, "sac": AppleSAC}
+ENV_ID = "TactileMNIST-v0"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algorithm", choices=sorted(ALGORITHMS), default="crossq")
+    parser.add_argument("--steps", type=int, default=5_000_000, help="env steps in total (a resumed run counts on)")
+    parser.add_argument("--out", type=Path, default=Path("runs/tactile_mnist"))
+    parser.add_argument("--eval-every", type=int, default=50_000)
+    parser.add_argument("--eval-episodes", type=int, default=200)
+    parser.add_argument("--checkpoint-every", type=int, default=50_000)
+    parser.add_argument("--learning-starts", type=int, default=5000)
+    parser.add_argument("--buffer-size", type=int, default=None, help="transitions (default: the preset's 3M)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+
+    algorithm = ALGORITHMS[args.algorithm]
+    checkpoint = args.out / "checkpoint"
+    if checkpoint.with_suffix(".zip").exists():
+        model = algorithm.load(checkpoint, tensorboard_log=str(args.out / "tb"))
+        model.set_env(make_active_perception_vec_env(ENV_ID, model.n_envs))
+        model.load_replay_buffer(checkpoint.with_name("checkpoint_replay_buffer.pkl"))
+        print(f"resuming {checkpoint}.zip at {model.num_timesteps} steps")
+    else:
+        extra = {} if args.buffer_size is None else {"buffer_size": args.buffer_size}
+        model = algorithm(
+            ENV_ID,
+            schedule_horizon=args.steps,  # the UTD and learning-rate schedules span the whole run
+            learning_starts=args.learning_starts,
+            tensorboard_log=str(args.out / "tb"),
+            seed=args.seed,
+            **extra,
+        )
+    callbacks = [
+        # Evaluates on TactileMNIST-test-v0: digits the agent never trains on.
+        AppleEvalCallback(ENV_ID, args.eval_every, args.eval_episodes, log_path=args.out / "eval.csv"),
+        AtomicCheckpointCallback(args.checkpoint_every, checkpoint, save_replay_buffer=True),
+    ]
+    remaining = args.steps - model.num_timesteps
+    if remaining > 0:
+        model.learn(remaining, callback=callbacks, reset_num_timesteps=model.num_timesteps == 0,
+                    tb_log_name=args.algorithm, progress_bar=True)
+        callbacks[1].save()
+
+    results = evaluate_active_perception(model, make_active_perception_vec_env("TactileMNIST-test-v0", 8), args.eval_episodes)
+    print(f"TactileMNIST-test-v0 after {model.num_timesteps} steps: final accuracy {results['accuracy_final']:.3f}, "
+          f"average accuracy {results['accuracy_avg']:.3f}")
+
+
+if __name__ == "__main__":
+    main()
