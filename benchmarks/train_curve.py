@@ -4,8 +4,8 @@
         --seed 0 --out runs/circle_square_crossq_s0
 
 Writes ``<out>/curve.csv`` (one row per evaluation: the evaluation metrics on the ``-test`` env when one exists, and
-``train_*``, the same metrics over the last 100 training episodes), ``<out>/checkpoint.zip`` with its replay buffer,
-TensorBoard logs under ``<out>/tb``, and ``<out>/done`` when the run has reached ``--steps``.
+``train_*``, the same metrics over the last 100 training episodes), ``<out>/checkpoint.zip`` with its replay buffer
+(off-policy methods), TensorBoard logs under ``<out>/tb``, and ``<out>/done`` when the run has reached ``--steps``.
 """
 
 from __future__ import annotations
@@ -19,9 +19,10 @@ from pathlib import Path
 from typing import Any, Iterator
 
 import torch
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from apple_envs.registration import sparse_id
-from sb3_apple import AppleCrossQ, AppleGrid, AppleRND, AppleSAC
+from sb3_apple import HAM, AppleCrossQ, AppleGrid, ApplePPO, AppleRND, AppleSAC
 from sb3_apple.common.algorithm import summarize_episode_metrics
 from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback
 from sb3_apple.common.vec_env import make_active_perception_vec_env
@@ -38,6 +39,9 @@ METHODS: dict[str, tuple[type, dict[str, Any], bool]] = {
     "sac_pure_rl": (AppleSAC, {"pure_rl": True}, False),
     "crossq_sparse": (AppleCrossQ, {}, True),
     "sac_sparse": (AppleSAC, {}, True),
+    "ppo": (ApplePPO, {}, False),
+    "ppo_lstm": (ApplePPO, {"backbone": "lstm"}, False),
+    "ham": (HAM, {}, False),
 }
 
 
@@ -139,7 +143,8 @@ def _train_run(
     if checkpoint.with_suffix(".zip").exists():
         model = algorithm.load(checkpoint)
         model.set_env(make_active_perception_vec_env(train_env, model.n_envs))
-        model.load_replay_buffer(checkpoint.with_name("checkpoint_replay_buffer.pkl"))
+        if isinstance(model, OffPolicyAlgorithm):
+            model.load_replay_buffer(checkpoint.with_name("checkpoint_replay_buffer.pkl"))
         truncate_curve(curve, model.num_timesteps)
         reset = False
     else:
@@ -155,7 +160,8 @@ def _train_run(
     callbacks = [
         # Evaluate on the dense env: the sparse variants differ in the loss weights only, not in the metrics.
         CurveCallback(env_id, eval_every, eval_episodes, log_path=curve),
-        AtomicCheckpointCallback(checkpoint_every, checkpoint, save_replay_buffer=True),
+        # On-policy methods keep no buffer between rollouts; a resumed run starts a fresh rollout.
+        AtomicCheckpointCallback(checkpoint_every, checkpoint, save_replay_buffer=isinstance(model, OffPolicyAlgorithm)),
     ]
     remaining = steps - model.num_timesteps
     if remaining > 0:

@@ -6,9 +6,11 @@ env that follows the active-perception protocol (:mod:`apple_envs`, ap_gym).
 
 from sb3_apple.crossq import AppleCrossQ
 from sb3_apple.grid import AppleGrid
+from sb3_apple.ham import HAM
+from sb3_apple.ppo import ApplePPO
 from sb3_apple.rnd import AppleRND
 from sb3_apple.sac import AppleSAC
 
 __version__ = "0.1.0"
 
-__all__ = ["AppleCrossQ", "AppleGrid", "AppleRND", "AppleSAC"]
+__all__ = ["HAM", "AppleCrossQ", "AppleGrid", "ApplePPO", "AppleRND", "AppleSAC"]

@@ -95,3 +95,18 @@ def test_a_run_trained_by_another_process_is_refused(tmp_path):
     with run_lock(run):
         assert (run / "lock").read_text().endswith(str(os.getpid()))
     assert not (run / "lock").exists()
+
+
+@pytest.mark.parametrize("method, overrides", [("ppo", {"n_steps": 16, "batch_size": 2}), ("ham", {"batch_size": 4})])
+def test_on_policy_methods_run_and_resume_by_name(method, overrides, tmp_path):
+    sys.path.insert(0, str(BENCHMARKS))
+    from train_curve import train_run
+
+    out = tmp_path / method
+    train_run(method, "CircleSquare-v0", 64, out, eval_every=32, eval_episodes=2, checkpoint_every=32,
+              overrides=overrides)
+    assert steps_of(out / "curve.csv") == [32, 64] and not (out / "checkpoint_replay_buffer.pkl").exists()
+    (out / "done").unlink()  # ask for more steps: the run resumes from its checkpoint
+    train_run(method, "CircleSquare-v0", 128, out, eval_every=32, eval_episodes=2, checkpoint_every=32,
+              overrides=overrides)
+    assert steps_of(out / "curve.csv") == [32, 64, 96, 128]

@@ -21,6 +21,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
 from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
+from sb3_apple.common.history import EpisodeHistory, batch_observation
 from sb3_apple.common.presets import DEFAULT_N_ENVS, ApplePreset, get_preset
 from sb3_apple.common.schedules import UpdateAccumulator, learning_rate_factor, linear_ramp
 from sb3_apple.common.torch_layers import uses_vision_encoder
@@ -135,7 +136,7 @@ class AppleAlgorithm:
         self.n_critic_updates = 0
         self.episode_metrics: deque[dict[str, np.ndarray]] = deque(maxlen=EPISODE_STATS_WINDOW)
         self._running_metrics: list[list[dict[str, float]]] = []
-        self._rollout_state: dict[str, Any] | None = None
+        self._rollout_state: EpisodeHistory | None = None
         self._train_stats: dict[str, list[torch.Tensor]] = {}
 
     @staticmethod
@@ -253,21 +254,13 @@ class AppleAlgorithm:
         self.logger.record("train/learning_rate_critic", self.preset.critic_learning_rate * factor)
 
     # ----------------------------------------------------------------------------------------- acting with history
-    def _new_rollout_state(self, num_envs: int) -> dict[str, Any]:
-        steps = self.max_episode_steps + 1
-        observations = {
-            key: np.zeros((num_envs, steps, *space.shape), dtype=space.dtype)
-            for key, space in self.observation_space.spaces.items()
-        }
-        return {"observations": observations, "lengths": np.zeros(num_envs, dtype=np.int64)}
-
     def predict(
         self,
         observation: dict[str, np.ndarray],
-        state: dict[str, Any] | None = None,
+        state: EpisodeHistory | None = None,
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
-    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    ) -> tuple[dict[str, np.ndarray], EpisodeHistory]:
         """The full action ``{"action", "prediction"}`` for the current observation, given the episode so far.
 
         :param observation: A single observation or a batch of them (leading dimension).
@@ -275,39 +268,20 @@ class AppleAlgorithm:
         :param episode_start: Which batch entries start a new episode (their history is dropped).
         :return: The action and the new state, which carries the history.
         """
-        single = np.asarray(observation["time_step"]).shape == self.observation_space["time_step"].shape
-        if single:
-            observation = {key: np.asarray(value)[None] for key, value in observation.items()}
+        observation, single = batch_observation(observation, self.observation_space)
         num_envs = len(observation["time_step"])
-        if state is None:
-            state = self._new_rollout_state(num_envs)
-        else:
-            state = {
-                "observations": {key: value.copy() for key, value in state["observations"].items()},
-                "lengths": state["lengths"].copy(),
-            }
+        state = EpisodeHistory(self.observation_space, self.max_episode_steps, num_envs) if state is None else state.copy()
         if episode_start is not None:
-            state["lengths"][np.asarray(episode_start, dtype=bool).reshape(num_envs)] = 0
-        lengths = state["lengths"]
-        if np.any(lengths > self.max_episode_steps):
-            raise ValueError(
-                f"The episode is longer than max_episode_steps={self.max_episode_steps}; pass episode_start."
-            )
-        rows = np.arange(num_envs)
-        for key, value in observation.items():
-            state["observations"][key][rows, lengths] = value
+            state.start_episodes(episode_start)
+        steps = state.append(observation)
         self.policy.set_training_mode(False)  # as SB3's predict: no dropout, normalization by running statistics
         with torch.no_grad():
-            sequences = {
-                key: torch.as_tensor(value, device=self.device) for key, value in state["observations"].items()
-            }
             # Causal: h at index t depends on o_0..o_t only, so the unused tail of the history is harmless.
-            states = self.policy.backbone(sequences)[torch.as_tensor(rows), torch.as_tensor(lengths)]
+            states = self.policy.backbone(state.as_tensors(self.device))[torch.arange(num_envs), torch.as_tensor(steps)]
             actions, _ = self.policy.sample_action(states, deterministic)
             predictions = self._predictions(states, actions)
-        state["lengths"] = lengths + 1
         actions = actions.cpu().numpy()[:, : self.inner_action_dim]
-        actions = self._control_actions(actions, state["observations"], lengths)
+        actions = self._control_actions(actions, state.observations, steps)
         action = self._unscale_inner(actions)
         prediction = predictions.cpu().numpy().reshape((num_envs, *self.target_layout.prediction_shape))
         full_action = {"action": action, "prediction": prediction}
@@ -370,14 +344,8 @@ class AppleAlgorithm:
             dones=dones,
             terminal_observations={i: infos[i]["terminal_observation"] for i in np.flatnonzero(dones)},
         )
-        for env_index, info in enumerate(infos):
-            self._running_metrics[env_index].append(info["metrics"])
-        for env_index in np.flatnonzero(dones):
-            steps = self._running_metrics[env_index]
-            if steps and steps[0]:
-                self.episode_metrics.append({name: np.array([s[name] for s in steps]) for name in steps[0]})
-            self._running_metrics[env_index] = []
-        self._rollout_state["lengths"][dones] = 0
+        record_episode_metrics(self._running_metrics, self.episode_metrics, infos, dones)
+        self._rollout_state.start_episodes(dones)
         self._last_obs = new_obs
 
     def dump_logs(self) -> None:
@@ -515,12 +483,7 @@ class AppleAlgorithm:
     # -------------------------------------------------------------------------------------------- saving/loading
     def save(self, path: str | os.PathLike, exclude: Any = None, include: Any = None) -> None:
         """Save atomically: a complete file appears under ``path`` or nothing changes."""
-        final = Path(path)
-        if final.suffix != ".zip":
-            final = final.with_name(final.name + ".zip")
-        temporary = final.with_name(final.name + ".tmp")
-        super().save(temporary, exclude=exclude, include=include)
-        os.replace(temporary, final)
+        save_atomically(super().save, path, exclude=exclude, include=include)
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "actor", "critic", "_rollout_state", "_train_stats", "_running_metrics"]
@@ -538,6 +501,29 @@ class AppleAlgorithm:
                 f"set_env() an env with {self.replay_buffer.n_envs} sub-envs first."
             )
         self.replay_buffer.device = self.device
+
+
+def save_atomically(save: Any, path: str | os.PathLike, **kwargs: Any) -> None:
+    """Call an SB3 ``save`` on a temporary file and move it into place, so that ``path`` is complete or untouched."""
+    final = Path(path)
+    if final.suffix != ".zip":
+        final = final.with_name(final.name + ".zip")
+    temporary = final.with_name(final.name + ".tmp")
+    save(temporary, **kwargs)
+    os.replace(temporary, final)
+
+
+def record_episode_metrics(
+    running: list[list[dict[str, float]]], finished: deque, infos: list[dict[str, Any]], dones: np.ndarray
+) -> None:
+    """Append each sub-env's step metrics to its running episode, and move the episodes that ended to ``finished``."""
+    for env_index, info in enumerate(infos):
+        running[env_index].append(info["metrics"])
+    for env_index in np.flatnonzero(dones):
+        steps = running[env_index]
+        if steps and steps[0]:
+            finished.append({name: np.array([s[name] for s in steps]) for name in steps[0]})
+        running[env_index] = []
 
 
 def summarize_episode_metrics(episodes: list[dict[str, np.ndarray]]) -> dict[str, float]:

@@ -140,13 +140,20 @@ class EpisodeReplayBuffer:
         """Stored transitions of finished episodes."""
         return int(self.lengths.sum())
 
+    def finished_slots(self) -> torch.Tensor:
+        """The slots that hold a finished episode."""
+        return torch.nonzero(self.lengths > 0)[:, 0]
+
     def sample(self, batch_size: int, generator: torch.Generator | None = None) -> EpisodeBatch:
         """``batch_size`` finished episodes, uniformly with replacement."""
-        complete = torch.nonzero(self.lengths > 0)[:, 0]
+        complete = self.finished_slots()
         if len(complete) == 0:
             raise RuntimeError("The replay buffer holds no finished episode yet; raise learning_starts.")
         picks = torch.randint(len(complete), (batch_size,), device=self.device, generator=generator)
-        slots = complete[picks]
+        return self.episodes(complete[picks])
+
+    def episodes(self, slots: torch.Tensor) -> EpisodeBatch:
+        """The episodes in ``slots``, padded to ``max_episode_steps``."""
         steps = torch.arange(self.max_episode_steps, device=self.device)
         return EpisodeBatch(
             observations={key: value[slots] for key, value in self.observations.items()},

@@ -47,3 +47,16 @@ class UpdateAccumulator:
         updates = int(self.pending + 1e-9)  # 10 x 0.3 is 2.9999999999999996 in floating point
         self.pending -= updates
         return updates
+
+
+class ExponentialSchedule:
+    """An SB3 learning-rate schedule (a function of the remaining progress, 1 -> 0) that decays exponentially from
+    ``initial`` to ``final`` over training, as HAM's SGD does."""
+
+    def __init__(self, initial: float, final: float):
+        if initial <= 0 or final <= 0:
+            raise ValueError(f"An exponential schedule needs positive rates, got {initial} -> {final}.")
+        self.initial, self.final = initial, final
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.initial * (self.final / self.initial) ** (1.0 - progress_remaining)

@@ -89,16 +89,17 @@ class ObservationEncoder(nn.Module):
 
     :param observation_space: The single-step Dict observation space.
     :param vit_kwargs: Arguments of :class:`ViTEncoder`.
+    :param use_vision_encoder: False flattens images too (HAM has no image encoder).
     """
 
-    def __init__(self, observation_space: gym.spaces.Dict, vit_kwargs: dict | None = None):
+    def __init__(self, observation_space: gym.spaces.Dict, vit_kwargs: dict | None = None, use_vision_encoder: bool = True):
         super().__init__()
         self.keys = sorted(observation_space.spaces)
         self.vision_encoders = nn.ModuleDict()
         self.output_dim = 0
         for key in self.keys:
             space = observation_space[key]
-            if uses_vision_encoder(space):
+            if use_vision_encoder and uses_vision_encoder(space):
                 encoder = ViTEncoder(space.shape, scale_uint8=space.dtype == np.uint8, **(vit_kwargs or {}))
                 self.vision_encoders[key] = encoder
                 self.output_dim += encoder.output_dim
@@ -235,6 +236,9 @@ class Backbone(nn.Module):
     :param transformer_kwargs: Arguments of :class:`CausalTransformer`.
     :param lstm_kwargs: Arguments of :class:`LSTMTemporalModel`.
     :param vit_kwargs: Arguments of :class:`ViTEncoder`.
+    :param use_vision_encoder: False flattens images instead of encoding them with the ViT.
+    :param embedding_dims: Widths of a ReLU MLP between the per-step encoder and the temporal model (HAM's glimpse
+        network); empty for none, as APPLE has.
     """
 
     def __init__(
@@ -244,20 +248,27 @@ class Backbone(nn.Module):
         transformer_kwargs: dict | None = None,
         lstm_kwargs: dict | None = None,
         vit_kwargs: dict | None = None,
+        use_vision_encoder: bool = True,
+        embedding_dims: tuple[int, ...] = (),
     ):
         super().__init__()
-        self.encoder = ObservationEncoder(observation_space, vit_kwargs)
+        self.encoder = ObservationEncoder(observation_space, vit_kwargs, use_vision_encoder)
+        layers, width = [], self.encoder.output_dim
+        for hidden in embedding_dims:
+            layers += [nn.Linear(width, hidden), nn.ReLU()]
+            width = hidden
+        self.embedding = nn.Sequential(*layers)
         if temporal_model == "transformer":
-            self.temporal = CausalTransformer(self.encoder.output_dim, **(transformer_kwargs or {}))
+            self.temporal = CausalTransformer(width, **(transformer_kwargs or {}))
         elif temporal_model == "lstm":
-            self.temporal = LSTMTemporalModel(self.encoder.output_dim, **(lstm_kwargs or {}))
+            self.temporal = LSTMTemporalModel(width, **(lstm_kwargs or {}))
         else:
             raise ValueError(f"temporal_model must be 'transformer' or 'lstm', got {temporal_model!r}.")
         self.output_dim = self.temporal.output_dim
 
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
         """Observation sequences ``(B, T, ...)`` per key -> states ``(B, T, output_dim)``."""
-        return self.temporal(self.encoder(observations, batch_dims=2))
+        return self.temporal(self.embedding(self.encoder(observations, batch_dims=2)))
 
 
 class QNetwork(nn.Module):

@@ -1,0 +1,61 @@
+"""The running episodes' observations: the state that the APPLE algorithms' ``predict`` carries from step to step.
+
+A causal backbone recomputes ``h_t`` from ``o_0..o_t`` at every step, so the state is simply the history itself,
+preallocated to the longest episode.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+
+class EpisodeHistory:
+    """The observations ``o_0..o_t`` of a batch of running episodes, padded to ``max_episode_steps + 1``.
+
+    :param observation_space: The single Dict observation space.
+    :param max_episode_steps: The longest episode.
+    :param num_envs: Episodes tracked side by side.
+    """
+
+    def __init__(self, observation_space: gym.spaces.Dict, max_episode_steps: int, num_envs: int):
+        self.max_episode_steps = max_episode_steps
+        self.observations = {
+            key: np.zeros((num_envs, max_episode_steps + 1, *space.shape), dtype=space.dtype)
+            for key, space in observation_space.spaces.items()
+        }
+        self.lengths = np.zeros(num_envs, dtype=np.int64)
+
+    def copy(self) -> EpisodeHistory:
+        twin = object.__new__(EpisodeHistory)
+        twin.max_episode_steps = self.max_episode_steps
+        twin.observations = {key: value.copy() for key, value in self.observations.items()}
+        twin.lengths = self.lengths.copy()
+        return twin
+
+    def start_episodes(self, mask: np.ndarray) -> None:
+        """Forget the history of the entries where ``mask`` is True (their next observation is an ``o_0``)."""
+        self.lengths[np.asarray(mask, dtype=bool).reshape(len(self.lengths))] = 0
+
+    def append(self, observation: dict[str, np.ndarray]) -> np.ndarray:
+        """Add ``o_t`` to every episode; returns ``t`` per episode (where the new observation sits)."""
+        if np.any(self.lengths > self.max_episode_steps):
+            raise ValueError(f"The episode is longer than max_episode_steps={self.max_episode_steps}; pass episode_start.")
+        rows = np.arange(len(self.lengths))
+        for key, value in observation.items():
+            self.observations[key][rows, self.lengths] = value
+        steps = self.lengths.copy()
+        self.lengths += 1
+        return steps
+
+    def as_tensors(self, device: torch.device) -> dict[str, torch.Tensor]:
+        return {key: torch.as_tensor(value, device=device) for key, value in self.observations.items()}
+
+
+def batch_observation(observation: dict[str, np.ndarray], single_space: gym.spaces.Dict) -> tuple[dict[str, np.ndarray], bool]:
+    """A single observation as a batch of one (and whether it was single), or a batch unchanged."""
+    single = np.asarray(observation["time_step"]).shape == single_space["time_step"].shape
+    if single:
+        observation = {key: np.asarray(value)[None] for key, value in observation.items()}
+    return observation, single

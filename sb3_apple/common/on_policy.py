@@ -1,0 +1,334 @@
+"""What the on-policy methods (APPLE-PPO, HAM) share: whole-episode rollouts on the same adapter, episode storage,
+history-based acting and metrics as the off-policy APPLE algorithms, and one policy with an actor, a value head and a
+prediction head on a backbone.
+
+A rollout always holds whole episodes, because the backbone needs ``o_0..o_t`` for every ``h_t``: it starts from freshly
+reset envs and, once ``n_steps`` per env are collected, each env runs on to the end of its episode (the envs of the
+paper's tasks all end together, so nothing is thrown away).
+"""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.common.vec_env import VecEnv
+from torch import nn
+
+from sb3_apple.common.algorithm import (
+    EPISODE_STATS_WINDOW,
+    NonFiniteLossError,
+    masked_mean,
+    record_episode_metrics,
+    save_atomically,
+    summarize_episode_metrics,
+)
+from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
+from sb3_apple.common.history import EpisodeHistory, batch_observation
+from sb3_apple.common.policies import LOG_STD_MAX, LOG_STD_MIN
+from sb3_apple.common.torch_layers import Backbone
+from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env
+
+PREVIOUS_ACTION_KEY = "previous_action"
+
+
+class ActorValuePolicy(BasePolicy):
+    """Backbone ``o_0..o_t -> h_t`` with a tanh-Gaussian actor, a value head (a baseline) and a linear prediction head,
+    all trained by one optimizer.
+
+    :param observation_space: The backbone's Dict observation space (with ``previous_action`` when the algorithm
+        observes its actions).
+    :param action_space: The policy's action space, a Box in [-1, 1].
+    :param lr_schedule: SB3's learning-rate schedule (its value at the start sets the optimizer's rate).
+    :param prediction_dim: Number of prediction outputs (0 without a prediction).
+    :param backbone_kwargs: Arguments of :class:`~sb3_apple.common.torch_layers.Backbone`.
+    :param optimizer_class: The optimizer.
+    :param optimizer_kwargs: Its arguments besides the learning rate.
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.spaces.Dict,
+        action_space: gym.spaces.Box,
+        lr_schedule: Schedule,
+        prediction_dim: int,
+        backbone_kwargs: dict[str, Any] | None = None,
+        optimizer_class: type[torch.optim.Optimizer] = torch.optim.AdamW,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ):
+        super().__init__(observation_space, action_space, optimizer_class=optimizer_class,
+                         optimizer_kwargs=optimizer_kwargs or {}, squash_output=True)
+        self.prediction_dim = prediction_dim
+        self.backbone_kwargs = backbone_kwargs or {}
+        action_dim = int(np.prod(action_space.shape))
+        self.backbone = Backbone(observation_space, **self.backbone_kwargs)
+        state_dim = self.backbone.output_dim
+        self.actor_head = nn.Linear(state_dim, 2 * action_dim)
+        self.value_head = nn.Linear(state_dim, 1)
+        self.prediction_head = nn.Linear(state_dim, prediction_dim)
+        self.action_dist = SquashedDiagGaussianDistribution(action_dim)
+        self.optimizer = optimizer_class(self.parameters(), lr=lr_schedule(1.0), **self.optimizer_kwargs)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(prediction_dim=self.prediction_dim, backbone_kwargs=self.backbone_kwargs,
+                    optimizer_class=self.optimizer_class, optimizer_kwargs=self.optimizer_kwargs)
+        return data
+
+    def _distribution(self, states: torch.Tensor) -> SquashedDiagGaussianDistribution:
+        mean, log_std = self.actor_head(states.reshape(-1, states.shape[-1])).chunk(2, dim=-1)
+        return self.action_dist.proba_distribution(mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX))
+
+    def sample_action(self, states: torch.Tensor, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Actions in [-1, 1] and their log-probabilities for states ``(..., D)``."""
+        distribution = self._distribution(states)
+        actions = distribution.mode() if deterministic else distribution.sample()
+        log_prob = distribution.log_prob(actions)
+        return actions.reshape(*states.shape[:-1], -1), log_prob.reshape(states.shape[:-1])
+
+    def log_prob(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``log pi(a_t | h_t)`` of stored actions ``(..., A)`` at states ``(..., D)``."""
+        distribution = self._distribution(states)
+        return distribution.log_prob(actions.reshape(-1, actions.shape[-1])).reshape(states.shape[:-1])
+
+    def values(self, states: torch.Tensor) -> torch.Tensor:
+        return self.value_head(states)[..., 0]
+
+    def forward(self, observations: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
+        """Actions for the last step of observation sequences ``(B, T, ...)``."""
+        return self.sample_action(self.backbone(observations)[:, -1], deterministic)[0]
+
+    def _predict(self, observation: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
+        return self.forward({key: value[:, None] for key, value in observation.items()}, deterministic)
+
+
+def discounted_advantages(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    terminated: torch.Tensor,
+    mask: torch.Tensor,
+    gamma: float,
+    gae_lambda: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """GAE(lambda) advantages and returns over padded episodes.
+
+    :param rewards: ``(B, L)`` rewards of the steps.
+    :param values: ``(B, L + 1)`` values of ``o_0..o_L``; the value after a step that ends an episode without
+        terminating it (a time limit) bootstraps the return. All zeros with ``gae_lambda=1`` give the plain discounted
+        reward-to-go (REINFORCE).
+    :param terminated: ``(B, L)`` whether ``o_{t+1}`` is terminal (no bootstrap).
+    :param mask: ``(B, L)`` float, 1 where the step exists.
+    :return: ``(advantages, returns)``, each ``(B, L)`` (0 on padding).
+    """
+    not_terminal = 1.0 - terminated.float()
+    deltas = rewards + gamma * not_terminal * values[:, 1:] - values[:, :-1]
+    advantages = torch.zeros_like(rewards)
+    running = torch.zeros_like(rewards[:, 0])
+    for t in reversed(range(rewards.shape[1])):
+        # The recursion stops at the episode's last step: the next step is padding (mask 0) or terminal.
+        continues = not_terminal[:, t] * (mask[:, t + 1] if t + 1 < rewards.shape[1] else 0.0)
+        running = deltas[:, t] + gamma * gae_lambda * continues * running
+        advantages[:, t] = running
+    advantages = advantages * mask
+    return advantages, (advantages + values[:, :-1]) * mask
+
+
+class EpisodicOnPolicyAlgorithm:
+    """Mixin placed before SB3's ``PPO`` or ``OnPolicyAlgorithm``: whole-episode rollouts into an episode buffer,
+    ``predict`` with the episode history, episode metrics in the logs, atomic saves.
+
+    Subclasses set ``observe_actions`` (feed ``a_{t-1}`` to the backbone as ``previous_action``, as HAM does) and
+    implement ``train()``.
+    """
+
+    observe_actions: bool = False
+
+    @staticmethod
+    def _adapt_env(env: Any, n_envs: int, env_kwargs: dict[str, Any] | None) -> ActivePerceptionVecEnv | None:
+        return None if env is None else make_active_perception_vec_env(env, n_envs, env_kwargs)
+
+    @staticmethod
+    def _wrap_env(env: Any, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
+        if isinstance(env, ActivePerceptionVecEnv):
+            return env
+        return make_active_perception_vec_env(env, 1)
+
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        if self.env is not None:
+            self.target_layout = self.env.target_layout
+            self.max_episode_steps = self.env.max_episode_steps
+        self.inner_action_dim = int(np.prod(self.action_space.shape))
+        spaces = dict(self.observation_space.spaces)
+        if self.observe_actions:
+            spaces[PREVIOUS_ACTION_KEY] = gym.spaces.Box(-1.0, 1.0, (self.inner_action_dim,), np.float32)
+        self.backbone_observation_space = gym.spaces.Dict(spaces)
+        policy_action_space = gym.spaces.Box(-1.0, 1.0, (self.inner_action_dim,), np.float32)
+        self.policy = self.policy_class(
+            self.backbone_observation_space,
+            policy_action_space,
+            self.lr_schedule,
+            prediction_dim=self.target_layout.prediction_dim,
+            **self.policy_kwargs,
+        ).to(self.device)
+        self.rollout_buffer = None
+        self.episode_metrics: deque[dict[str, np.ndarray]] = deque(maxlen=EPISODE_STATS_WINDOW)
+        self._running_metrics: list[list[dict[str, float]]] = []
+
+    # ----------------------------------------------------------------------------------------- acting with history
+    def _with_previous_action(self, observation: dict[str, np.ndarray], previous_action: np.ndarray) -> dict[str, np.ndarray]:
+        if not self.observe_actions:
+            return observation
+        return {**observation, PREVIOUS_ACTION_KEY: previous_action.astype(np.float32)}
+
+    def _act(self, history: EpisodeHistory, steps: np.ndarray, deterministic: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Policy actions in [-1, 1] and predictions at the latest step of every episode in ``history``."""
+        with torch.no_grad():
+            states = self.policy.backbone(history.as_tensors(self.device))[torch.arange(len(steps)), torch.as_tensor(steps)]
+            actions, _ = self.policy.sample_action(states, deterministic)
+            predictions = self.policy.prediction_head(states)
+        shape = (len(steps), *self.target_layout.prediction_shape)
+        return actions.cpu().numpy(), predictions.cpu().numpy().reshape(shape)
+
+    def _unscale_inner(self, scaled: np.ndarray) -> np.ndarray:
+        low, high = self.action_space.low, self.action_space.high
+        return (low + 0.5 * (scaled + 1.0) * (high - low)).astype(np.float32)
+
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: tuple[EpisodeHistory, np.ndarray] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[dict[str, np.ndarray], tuple[EpisodeHistory, np.ndarray]]:
+        """The full action ``{"action", "prediction"}`` given the episode so far; the state carries the history (and
+        the last action, for the methods that observe it). Same use as AppleSAC's ``predict``."""
+        observation, single = batch_observation(observation, self.observation_space)
+        num_envs = len(observation["time_step"])
+        if state is None:
+            history = EpisodeHistory(self.backbone_observation_space, self.max_episode_steps, num_envs)
+            previous_action = np.zeros((num_envs, self.inner_action_dim), np.float32)
+        else:
+            history, previous_action = state[0].copy(), state[1].copy()
+        if episode_start is not None:
+            starting = np.asarray(episode_start, dtype=bool).reshape(num_envs)
+            history.start_episodes(starting)
+            previous_action[starting] = 0.0
+        steps = history.append(self._with_previous_action(observation, previous_action))
+        self.policy.set_training_mode(False)
+        actions, predictions = self._act(history, steps, deterministic)
+        full_action = {"action": self._unscale_inner(actions), "prediction": predictions}
+        if single:
+            full_action = {key: value[0] for key, value in full_action.items()}
+        return full_action, (history, actions)
+
+    # -------------------------------------------------------------------------------------------------- rollouts
+    def collect_rollouts(
+        self, env: VecEnv, callback: BaseCallback, rollout_buffer: Any, n_rollout_steps: int
+    ) -> bool:
+        """Collect whole episodes, at least ``n_rollout_steps`` steps per env, into a fresh episode buffer."""
+        self.policy.set_training_mode(False)
+        n_envs, horizon = env.num_envs, self.max_episode_steps
+        buffer = EpisodeReplayBuffer(
+            (n_rollout_steps + 2 * horizon) * (n_envs + 1), self.backbone_observation_space, self.inner_action_dim,
+            self.target_layout, horizon, n_envs, self.device,
+        )
+        # Whole episodes only: every rollout starts from freshly reset envs.
+        self._last_obs = env.reset()
+        self._running_metrics = [[] for _ in range(n_envs)]
+        history = EpisodeHistory(self.backbone_observation_space, horizon, n_envs)
+        previous_action = np.zeros((n_envs, self.inner_action_dim), np.float32)
+        collecting = np.ones(n_envs, dtype=bool)
+        steps_per_env = 0
+        callback.on_rollout_start()
+        while collecting.any():
+            observation = self._with_previous_action(self._last_obs, previous_action)
+            steps = history.append(observation)
+            actions, predictions = self._act(history, steps, deterministic=False)
+            new_obs, rewards, dones, infos = env.step({"action": self._unscale_inner(actions), "prediction": predictions})
+            self.num_timesteps += n_envs
+            steps_per_env += 1
+            callback.update_locals(locals())
+            if not callback.on_step():
+                return False
+            self._update_info_buffer(infos, dones)
+            buffer.add(
+                observations=observation,
+                actions=actions,
+                base_rewards=np.array([info["base_reward"] for info in infos]),
+                targets=np.stack([info["target"] for info in infos]),
+                weights=np.array([info["weight"] for info in infos]),
+                terminated=np.array([info["terminated"] for info in infos]),
+                dones=dones,
+                terminal_observations={
+                    i: self._with_previous_action(infos[i]["terminal_observation"], actions[i]) for i in np.flatnonzero(dones)
+                },
+            )
+            record_episode_metrics(self._running_metrics, self.episode_metrics, infos, dones)
+            history.start_episodes(dones)
+            previous_action = np.where(dones[:, None], 0.0, actions).astype(np.float32)
+            self._last_obs = new_obs
+            if steps_per_env >= n_rollout_steps:
+                collecting &= ~dones
+        self.rollout_buffer = buffer
+        callback.update_locals(locals())
+        callback.on_rollout_end()
+        return True
+
+    def rollout_episodes(self) -> EpisodeBatch:
+        """Every episode of the last rollout."""
+        return self.rollout_buffer.episodes(self.rollout_buffer.finished_slots())
+
+    def prediction_loss(self, predictions: torch.Tensor, batch: EpisodeBatch) -> torch.Tensor:
+        """The supervised loss of predictions ``(B, L, P)``: the env's loss weighted by ``w_t``, averaged over the
+        weighted steps."""
+        mask = batch.mask.float()
+        step_losses = self.target_layout.torch_loss(predictions, batch.targets, batch.weights)
+        return (step_losses * mask).sum() / (mask * batch.weights).sum().clamp_min(1.0)
+
+    def loss_augmented_rewards(self, predictions: torch.Tensor, batch: EpisodeBatch) -> torch.Tensor:
+        """APPLE's reward ``r_t - w_t * loss(prediction(h_t), label_t)`` for predictions ``(B, L, P)``."""
+        return batch.base_rewards - self.target_layout.torch_loss(predictions, batch.targets, batch.weights)
+
+    def _check_finite(self, name: str, value: torch.Tensor) -> float:
+        number = float(value.detach())
+        if not np.isfinite(number):
+            raise NonFiniteLossError(
+                f"train/{name} became {number} at env step {self.num_timesteps}; lower the learning rate or check the "
+                "env's rewards."
+            )
+        return number
+
+    def _update_current_progress_remaining(self, num_timesteps: int, total_timesteps: int) -> None:
+        # The schedules run over schedule_horizon when it is set (as the off-policy APPLE algorithms' do), so that a
+        # shorter run follows the first part of the full run's schedules.
+        horizon = getattr(self, "schedule_horizon", None) or total_timesteps
+        self._current_progress_remaining = max(0.0, 1.0 - float(num_timesteps) / float(horizon))
+
+    def dump_logs(self, iteration: int = 0) -> None:
+        for name, value in summarize_episode_metrics(list(self.episode_metrics)).items():
+            self.logger.record(f"rollout/{name}", value)
+        super().dump_logs(iteration)
+
+    # -------------------------------------------------------------------------------------------- saving/loading
+    def save(self, path: str | os.PathLike, exclude: Any = None, include: Any = None) -> None:
+        """Save atomically: a complete file appears under ``path`` or nothing changes."""
+        save_atomically(super().save, path, exclude=exclude, include=include)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_running_metrics"]
+
+
+def masked_statistics(values: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and standard deviation of ``values`` over the steps where ``mask`` is 1."""
+    mean = masked_mean(values, mask)
+    return mean, masked_mean((values - mean) ** 2, mask).sqrt()
