@@ -44,9 +44,11 @@ def draw_sensor_trail(
     thickness = max(1, frame.shape[1] // 128)
     cv2.rectangle(frame, (box[0], box[1]), (box[2], box[3]), COLOR_SENSOR, thickness=thickness)
     if caption:
-        # White on a dark band: an outline drawn thicker would not line up, as Hershey glyphs widen with thickness.
+        # White on a translucent dark band (an outline drawn thicker would not line up, as Hershey glyphs widen
+        # with thickness); the band dims what lies under it rather than hiding it.
         scale = max(frame.shape[1] / 400, 0.4)
         (width, height), baseline = cv2.getTextSize(caption, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
-        cv2.rectangle(frame, (0, 0), (width + 4, height + baseline + 4), (0, 0, 0), thickness=-1)
+        band = frame[: height + baseline + 4, : width + 4]
+        band[:] = (band * 0.4).astype(np.uint8)
         cv2.putText(frame, caption, (2, height + 2), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
     return frame
