@@ -18,6 +18,7 @@ import numpy as np
 
 import apple_envs  # noqa: F401  (registers the ids)
 from sb3_apple import AppleCrossQ, AppleRND, AppleSAC
+from sb3_apple.common.callbacks import evaluation_env_id
 
 ALGORITHMS = {"crossq": AppleCrossQ, "sac": AppleSAC, "rand_act": AppleRND}
 
@@ -58,7 +59,8 @@ def main() -> None:
     else:
         model = algorithm(args.env, learning_starts=min(5000, args.train_steps // 2))
         model.learn(args.train_steps, progress_bar=True)
-    frames = record_episodes(model, args.env, args.episodes)
+    # Episodes on held-out objects: the -test-v0 twin of the env when there is one.
+    frames = record_episodes(model, evaluation_env_id(args.env), args.episodes)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     imageio.mimsave(args.out.with_suffix(".gif"), frames, duration=1000 / args.fps, loop=0)
     imageio.mimsave(args.out.with_suffix(".mp4"), frames, fps=args.fps, macro_block_size=1)
