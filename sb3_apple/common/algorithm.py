@@ -17,7 +17,6 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3.common.save_util import load_from_pkl
-from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
 from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
@@ -25,7 +24,7 @@ from sb3_apple.common.history import EpisodeHistory, batch_observation
 from sb3_apple.common.presets import DEFAULT_N_ENVS, ApplePreset, get_preset
 from sb3_apple.common.schedules import UpdateAccumulator, learning_rate_factor, linear_ramp
 from sb3_apple.common.torch_layers import uses_vision_encoder
-from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env
+from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env, sb3_wrap_env
 
 EPISODE_STATS_WINDOW = 100
 PURE_RL_PREDICTION_SCALE = 10.0  # our choice: logits in [-10, 10] span probabilities from 2e-9 to 1 - 2e-9
@@ -139,13 +138,7 @@ class AppleAlgorithm:
         self._rollout_state: EpisodeHistory | None = None
         self._train_stats: dict[str, list[torch.Tensor]] = {}
 
-    @staticmethod
-    def _wrap_env(env: Any, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
-        # Our adapter is already a VecEnv with episode statistics; SB3's Monitor and image transposition would break
-        # the dict actions and the channels-last images.
-        if isinstance(env, ActivePerceptionVecEnv):
-            return env
-        return make_active_perception_vec_env(env, 1)
+    _wrap_env = staticmethod(sb3_wrap_env)
 
     def _setup_model(self) -> None:
         self._setup_lr_schedule()

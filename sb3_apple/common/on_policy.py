@@ -35,7 +35,7 @@ from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
 from sb3_apple.common.history import EpisodeHistory, batch_observation
 from sb3_apple.common.policies import LOG_STD_MAX, LOG_STD_MIN
 from sb3_apple.common.torch_layers import Backbone
-from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env
+from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env, sb3_wrap_env
 
 PREVIOUS_ACTION_KEY = "previous_action"
 
@@ -155,11 +155,7 @@ class EpisodicOnPolicyAlgorithm:
     def _adapt_env(env: Any, n_envs: int, env_kwargs: dict[str, Any] | None) -> ActivePerceptionVecEnv | None:
         return None if env is None else make_active_perception_vec_env(env, n_envs, env_kwargs)
 
-    @staticmethod
-    def _wrap_env(env: Any, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
-        if isinstance(env, ActivePerceptionVecEnv):
-            return env
-        return make_active_perception_vec_env(env, 1)
+    _wrap_env = staticmethod(sb3_wrap_env)
 
     def _setup_model(self) -> None:
         self._setup_lr_schedule()

@@ -195,3 +195,11 @@ def make_active_perception_vec_env(
             "gym.make_vec(..., vectorization_mode='async')) or the env id instead."
         )
     raise TypeError(f"Expected an env id, a gymnasium env or vector env, got {type(env).__name__}.")
+
+
+def sb3_wrap_env(env: Any, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
+    """SB3's ``_wrap_env`` hook for the APPLE algorithms: our adapter is already a VecEnv with episode statistics, and
+    SB3's Monitor and image transposition would break the dict actions and the channels-last images."""
+    if isinstance(env, ActivePerceptionVecEnv):
+        return env
+    return make_active_perception_vec_env(env, 1)
