@@ -120,3 +120,16 @@ def test_ham_argument_errors():
         HAM("Toolbox-v0", n_envs=2, batch_size=2, reward="binary")
     with pytest.raises(ValueError, match="reward must be"):
         HAM("MHSB-v0", reward="accuracy")
+
+
+@pytest.mark.parametrize("algorithm, kwargs", [(ApplePPO, {"n_steps": 16, "batch_size": 2}), (HAM, {"batch_size": 4})])
+def test_ppo_and_ham_log_the_same_accuracy_metrics_as_apple(algorithm, kwargs, tmp_path):
+    from stable_baselines3.common.logger import configure
+
+    model = algorithm("CircleSquare-v0", n_envs=4, seed=0, **kwargs)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(128, log_interval=1)
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
+    for name in ("rollout/accuracy_final", "rollout/accuracy_avg", "rollout/correct_label_prob_final",
+                 "rollout/accuracy_glance_00", "train/prediction_loss"):
+        assert name in header, name
