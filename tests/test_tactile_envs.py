@@ -269,6 +269,12 @@ def test_observations_are_in_range_and_the_sensor_moves_as_specified():
     observation, reward, *_ = env.step(action)
     expected = np.clip(start + 0.015 * action["action"], -env.sensor_limit, env.sensor_limit)
     np.testing.assert_allclose(env.sensor_xy, expected)
+    # Env 0 moved a full step along x and env 1 along y: in sensor_pos units, at least max_step_length (what sizes
+    # APPLE-GRID's path), unless the plate's edge stopped it.
+    for env_index, axis in ((0, 0), (1, 1)):
+        moved = abs(observation["sensor_pos"][env_index, axis] - start[env_index, axis] / env.sensor_limit[axis])
+        at_edge = abs(expected[env_index, axis]) == env.sensor_limit[axis]
+        assert at_edge or moved >= env.max_step_length - 1e-6
     np.testing.assert_allclose(reward + 1.0, -1e-3 * np.array([1.0, 1.0, 0.5]), atol=1e-9)  # loss of a blind guess: 1
     for _ in range(40):
         observation, *_ = env.step({**action, "action": np.random.default_rng(0).uniform(-1, 1, (3, 2)).astype(np.float32)})

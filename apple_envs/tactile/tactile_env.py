@@ -149,6 +149,12 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
         self._trail_quality = np.full((num_envs, step_limit + 1), np.nan)
         self._caption_text: list[str | None] = [None] * num_envs
 
+    @property
+    def max_step_length(self) -> float:
+        """How far a unit action moves the sensor in ``sensor_pos`` units (the smaller of the two axes), which sizes
+        APPLE-GRID's serpentine."""
+        return float(np.min(self.max_step / self.sensor_limit))
+
     # -------------------------------------------------------------------------------------------------- task hooks
     @abstractmethod
     def _prediction_target(self) -> Any:
