@@ -35,7 +35,10 @@ PAPER_STEPS = {
     "TactileMNISTVolume-v0": 5_000_000,
     "Toolbox-v0": 10_000_000,
     "HAMTactileClassification-v0": 1_000_000,
+    "MHSB-v0": 1_000_000,
 }
+# Our ids whose paper data sits under another name
+PAPER_NAMES = {"MHSB-v0": "HAMTactileClassification-v0"}
 # Which metric each env's curves show
 CURVE_METRIC = {"TactileMNISTVolume-v0": "error", "Toolbox-v0": "error"}
 
@@ -84,7 +87,7 @@ def aggregate(env_dir: Path, method: str, seeds: list[int], metric: str) -> dict
 
 
 def paper_curve(env: str, method: str, name: str) -> dict[str, np.ndarray] | None:
-    path = PAPER_CURVES / env / method / f"{name}.csv"
+    path = PAPER_CURVES / PAPER_NAMES.get(env, env) / method / f"{name}.csv"
     return read_columns(path) if path.exists() else None
 
 

@@ -2,6 +2,8 @@
 
     python examples/record_video.py --model runs/crossq.zip --env CircleSquare-v0 --out docs/circle_square_crossq
     python examples/record_video.py --train-steps 5000 --env CircleSquare-v0 --out /tmp/quick   # trains briefly
+    python examples/record_video.py --train-steps 8000 --schedule-steps 5000000 --env TactileMNIST-v0 \
+        --out docs/tactile_mnist_crossq
 
 Each frame is the env's ``render_mode="rgb_array"`` picture: the image, the glimpse (or sensor) and its trail
 coloured by the probability the prediction gave the true label (red 0, green 1), and the current prediction.
@@ -48,6 +50,9 @@ def main() -> None:
     parser.add_argument("--algorithm", choices=sorted(ALGORITHMS), default="crossq")
     parser.add_argument("--env", default="CircleSquare-v0")
     parser.add_argument("--train-steps", type=int, default=5000)
+    parser.add_argument("--schedule-steps", type=int, default=None,
+                        help="horizon of the UTD/LR schedules when training (default: --train-steps; the paper's run "
+                             "length keeps a brief run at the schedule's start, e.g. 5000000 for TactileMNIST)")
     parser.add_argument("--episodes", type=int, default=4)
     parser.add_argument("--fps", type=int, default=4)
     parser.add_argument("--out", type=Path, required=True, help="path without suffix: writes .mp4 and .gif")
@@ -57,7 +62,8 @@ def main() -> None:
     if args.model is not None:
         model = algorithm.load(args.model)
     else:
-        model = algorithm(args.env, learning_starts=min(5000, args.train_steps // 2))
+        model = algorithm(args.env, learning_starts=min(5000, args.train_steps // 2),
+                          schedule_horizon=args.schedule_steps or args.train_steps)
         model.learn(args.train_steps, progress_bar=True)
     # Episodes on held-out objects: the -test-v0 twin of the env when there is one.
     frames = record_episodes(model, evaluation_env_id(args.env), args.episodes)
