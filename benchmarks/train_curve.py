@@ -51,7 +51,8 @@ class CurveCallback(AppleEvalCallback):
     def _append_csv(self, step: int, results: dict[str, float]) -> None:
         training = summarize_episode_metrics(list(self.model.episode_metrics))
         # The same columns in every row: NaN until the first training episode has ended.
-        train_columns = {f"train_{name}": training.get(name, float("nan")) for name in results if name != "return"}
+        train_columns = {f"train_{name}": training.get(name, float("nan")) for name in results
+                         if name not in ("return", "base_return")}
         super()._append_csv(step, {**results, **train_columns})
 
 

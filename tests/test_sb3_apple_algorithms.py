@@ -9,7 +9,13 @@ from stable_baselines3.common.callbacks import BaseCallback
 import apple_envs  # noqa: F401
 from sb3_apple import AppleCrossQ, AppleSAC
 from sb3_apple.common.algorithm import NonFiniteLossError
-from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback, evaluation_env_id
+from sb3_apple.common.callbacks import (
+    AppleEvalCallback,
+    AtomicCheckpointCallback,
+    evaluate_active_perception,
+    evaluation_env_id,
+)
+from sb3_apple.common.vec_env import make_active_perception_vec_env
 
 ALGORITHMS = [AppleCrossQ, AppleSAC]
 SMALL = dict(learning_starts=64, batch_size=4, n_envs=2, seed=0)
@@ -156,6 +162,15 @@ def test_eval_and_checkpoint_callbacks(tmp_path):
     assert "accuracy_glance_15" in evaluation.last_results
     assert (tmp_path / "ckpt.zip").exists() and (tmp_path / "ckpt_replay_buffer.pkl").exists()
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_evaluation_reports_the_base_return_without_the_loss():
+    model = AppleCrossQ("CircleSquareHideAndSeek-v0", **SMALL)
+    results = evaluate_active_perception(model, make_active_perception_vec_env("CircleSquareHideAndSeek-v0", 2), 4)
+    # return = base return - summed prediction losses, and an untrained predictor's losses are positive
+    assert results["return"] < results["base_return"]
+    loss_sum = results["base_return"] - results["return"]
+    assert 32 * 0.1 < loss_sum < 32 * 20  # 32 steps of a normalized cross-entropy
 
 
 def test_logged_metrics(tmp_path):

@@ -11,7 +11,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import save_to_pkl
 
-from sb3_apple.common.algorithm import summarize_episode_metrics
+from sb3_apple.common.algorithm import record_episode_metrics, summarize_episode_metrics
 from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env
 
 
@@ -29,26 +29,29 @@ def evaluate_active_perception(
 ) -> dict[str, float]:
     """Run ``num_episodes`` whole episodes and summarize their prediction metrics.
 
-    :return: ``<metric>_final``, ``<metric>_avg`` and ``<metric>_glance_<k>`` per metric, plus ``return``.
+    :return: ``<metric>_final``, ``<metric>_avg`` and ``<metric>_glance_<k>`` per metric, plus ``return`` (the
+        env's reward, loss included) and ``base_return`` (the base reward only, e.g. HideAndSeek's score).
     """
     episodes: list[dict[str, np.ndarray]] = []
     returns: list[float] = []
+    base_returns: list[float] = []
     running: list[list[dict[str, float]]] = [[] for _ in range(env.num_envs)]
+    running_base = np.zeros(env.num_envs)
     observation = env.reset()
     state, episode_start = None, np.ones(env.num_envs, dtype=bool)
     while len(returns) < num_episodes:
         action, state = model.predict(observation, state, episode_start, deterministic)
         observation, _, dones, infos = env.step(action)
-        for i, info in enumerate(infos):
-            running[i].append(info["metrics"])
-            if dones[i]:
-                if running[i] and running[i][0]:
-                    episodes.append({name: np.array([s[name] for s in running[i]]) for name in running[i][0]})
-                returns.append(info["episode"]["r"])
-                running[i] = []
+        record_episode_metrics(running, episodes, infos, dones)
+        running_base += [info["base_reward"] for info in infos]
+        for i in np.flatnonzero(dones):
+            returns.append(infos[i]["episode"]["r"])
+            base_returns.append(float(running_base[i]))
+            running_base[i] = 0.0
         episode_start = dones
     summary = summarize_episode_metrics(episodes[:num_episodes])
     summary["return"] = float(np.mean(returns[:num_episodes]))
+    summary["base_return"] = float(np.mean(base_returns[:num_episodes]))
     return summary
 
 
