@@ -40,7 +40,24 @@ PAPER_STEPS = {
 # Our ids whose paper data sits under another name
 PAPER_NAMES = {"MHSB-v0": "HAMTactileClassification-v0"}
 # Which metric each env's curves show
-CURVE_METRIC = {"TactileMNISTVolume-v0": "error", "Toolbox-v0": "error"}
+CURVE_METRIC = {"TactileMNISTVolume-v0": "error", "Toolbox-v0": "error", "CircleSquareHideAndSeek-v0": "base_return"}
+# Metrics with one value per evaluation (no final/average, no training twin), filed as <metric>.csv
+SCALAR_METRICS = {"base_return"}
+
+
+def curve_panels(metric: str) -> list[tuple[str, list[str]]]:
+    """The plot's panels: a title and the curve names it shows (the first that exists of ours, and of the paper's)."""
+    if metric in SCALAR_METRICS:
+        return [(metric.replace("_", " "), [metric])]
+    return [(f"{kind} {metric}", [f"eval_{kind}", f"train_{kind}"]) for kind in ("final", "avg")]
+
+
+def curve_columns(metric: str) -> dict[str, str]:
+    """Curve name (the reference file's stem) -> the column of our curve.csv that it averages."""
+    if metric in SCALAR_METRICS:
+        return {metric: metric}
+    return {f"{prefix}_{kind}": f"{column_prefix}{metric}_{kind}"
+            for prefix, column_prefix in (("eval", ""), ("train", "train_")) for kind in ("final", "avg")}
 
 
 def read_columns(path: Path) -> dict[str, np.ndarray]:
@@ -69,13 +86,11 @@ def aggregate(env_dir: Path, method: str, seeds: list[int], metric: str) -> dict
     length = min(len(c["step"]) for c in curves)  # seeds still running contribute the points they share
     x = curves[0]["step"][:length]
     written = {}
-    for prefix, column_prefix in (("eval", ""), ("train", "train_")):
-        for kind in ("final", "avg"):
-            column = f"{column_prefix}{metric}_{kind}"
-            if all(column in c for c in curves):
-                path = env_dir / method / f"{prefix}_{kind}.csv"
-                write_curve(path, x, np.stack([c[column][:length] for c in curves]))
-                written[f"{prefix}_{kind}"] = path
+    for name, column in curve_columns(metric).items():
+        if all(column in c for c in curves):
+            path = env_dir / method / f"{name}.csv"
+            write_curve(path, x, np.stack([c[column][:length] for c in curves]))
+            written[name] = path
     glance_columns = sorted(k for k in curves[0] if k.startswith(f"{metric}_glance_"))
     if glance_columns:
         short = {"accuracy": "acc", "correct_label_prob": "clp"}.get(metric, metric)
@@ -97,23 +112,26 @@ def plot(env: str, env_dir: Path, methods: list[str], metric: str) -> list[Path]
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    panels = curve_panels(metric)
+    figure, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4), sharey=True, squeeze=False)
+    axes = axes[0]
     our_last_step = max(
-        (read_columns(path)["x"][-1] for path in env_dir.glob("*/*_final.csv") if path.parent.name != "runs"),
+        (read_columns(path)["x"][-1] for method in methods for name in curve_columns(metric)
+         if (path := env_dir / method / f"{name}.csv").exists()),
         default=0,
     )
-    for axis, kind in zip(axes, ("final", "avg")):
+    for axis, (title, names) in zip(axes, panels):
         for index, method in enumerate(methods):
             color = f"C{index}"
-            for prefix in ("eval", "train"):
-                ours = env_dir / method / f"{prefix}_{kind}.csv"
+            for name in names:
+                ours = env_dir / method / f"{name}.csv"
                 if ours.exists():
                     curve = read_columns(ours)
-                    axis.plot(curve["x"], curve["y_mean"], color=color, label=f"{method} ({prefix}, ours)",
-                              linestyle="-" if prefix == "eval" else ":")
+                    axis.plot(curve["x"], curve["y_mean"], color=color, label=f"{method} ({name}, ours)",
+                              linestyle=":" if name.startswith("train") else "-")
                     break
-            for prefix in ("eval", "train"):
-                paper = paper_curve(env, method, f"{prefix}_{kind}")
+            for name in names:
+                paper = paper_curve(env, method, name)
                 if paper is not None:
                     axis.plot(paper["x"], paper["y_mean"], color=color, linestyle="--", label=f"{method} (paper)")
                     axis.fill_between(paper["x"], paper["y_mean"] - paper["y_std"], paper["y_mean"] + paper["y_std"],
@@ -122,11 +140,11 @@ def plot(env: str, env_dir: Path, methods: list[str], metric: str) -> list[Path]
         if our_last_step:
             # Zoom on the steps we ran, with some of the paper's curve beyond them for context.
             axis.set_xlim(0, our_last_step * 1.5)
-        axis.set_title(f"{env}: {kind} {metric}")
+        axis.set_title(f"{env}: {title}")
         axis.set_xlabel("env steps")
         axis.grid(alpha=0.3)
     axes[0].set_ylabel(metric)
-    axes[1].legend(fontsize=7)
+    axes[-1].legend(fontsize=7)
     figure.tight_layout()
     paths = [env_dir / "curves.png", env_dir / "curves.svg"]
     for path in paths:
@@ -135,11 +153,11 @@ def plot(env: str, env_dir: Path, methods: list[str], metric: str) -> list[Path]
     return paths
 
 
-def summary(env: str, env_dir: Path, methods: list[str]) -> list[str]:
+def summary(env: str, env_dir: Path, methods: list[str], metric: str) -> list[str]:
     """Ours against the paper's at our last step (the paper's curve interpolated there)."""
     lines = [f"{'method':<14} {'curve':<12} {'steps':>8} {'ours':>16} {'paper':>16}"]
     for method in methods:
-        for name in ("eval_final", "eval_avg", "train_final", "train_avg"):
+        for name in curve_columns(metric):
             ours = env_dir / method / f"{name}.csv"
             if not ours.exists():
                 continue
@@ -196,7 +214,7 @@ def main() -> None:
     for method in args.methods:
         aggregate(env_dir, method, args.seeds, metric)
     plot(args.env, env_dir, args.methods, metric)
-    print("\n".join(summary(args.env, env_dir, args.methods)))
+    print("\n".join(summary(args.env, env_dir, args.methods, metric)))
 
 
 if __name__ == "__main__":

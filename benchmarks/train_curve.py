@@ -16,7 +16,7 @@ import os
 import socket
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import torch
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -27,21 +27,33 @@ from sb3_apple.common.algorithm import summarize_episode_metrics
 from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 
-# The paper's method names (its data folders) -> (algorithm, keyword arguments, sparse-label env)
-METHODS: dict[str, tuple[type, dict[str, Any], bool]] = {
-    "crossq": (AppleCrossQ, {}, False),
-    "sac": (AppleSAC, {}, False),
-    "rand_act": (AppleRND, {}, False),
-    "grid_policy": (AppleGrid, {}, False),
-    "crossq_lstm": (AppleCrossQ, {"backbone": "lstm"}, False),
-    "sac_lstm": (AppleSAC, {"backbone": "lstm"}, False),
-    "crossq_pure_rl": (AppleCrossQ, {"pure_rl": True}, False),
-    "sac_pure_rl": (AppleSAC, {"pure_rl": True}, False),
-    "crossq_sparse": (AppleCrossQ, {}, True),
-    "sac_sparse": (AppleSAC, {}, True),
-    "ppo": (ApplePPO, {}, False),
-    "ppo_lstm": (ApplePPO, {"backbone": "lstm"}, False),
-    "ham": (HAM, {}, False),
+def no_prediction_id(env_id: str) -> str:
+    """The NO-PRED ablation's env: HideAndSeek without the prediction."""
+    if not env_id.startswith("CircleSquareHideAndSeek-"):
+        raise ValueError(f"The *_no_pred methods run on CircleSquareHideAndSeek-v0 only, not {env_id}.")
+    return env_id.replace("CircleSquareHideAndSeek-", "CircleSquareHideAndSeekNoPrediction-")
+
+
+# The paper's method names (its data folders) -> (algorithm, keyword arguments, the env variant it trains on, and
+# whether it is also evaluated on that variant; None: the env itself)
+METHODS: dict[str, tuple[type, dict[str, Any], Callable[[str], str] | None, bool]] = {
+    "crossq": (AppleCrossQ, {}, None, False),
+    "sac": (AppleSAC, {}, None, False),
+    "rand_act": (AppleRND, {}, None, False),
+    "grid_policy": (AppleGrid, {}, None, False),
+    "crossq_lstm": (AppleCrossQ, {"backbone": "lstm"}, None, False),
+    "sac_lstm": (AppleSAC, {"backbone": "lstm"}, None, False),
+    "crossq_pure_rl": (AppleCrossQ, {"pure_rl": True}, None, False),
+    "sac_pure_rl": (AppleSAC, {"pure_rl": True}, None, False),
+    # Evaluated on the dense env: the sparse variants differ in the loss weights only, not in the metrics.
+    "crossq_sparse": (AppleCrossQ, {}, sparse_id, False),
+    "sac_sparse": (AppleSAC, {}, sparse_id, False),
+    # Without a prediction, the policy only acts in the env it was made for.
+    "crossq_no_pred": (AppleCrossQ, {}, no_prediction_id, True),
+    "sac_no_pred": (AppleSAC, {}, no_prediction_id, True),
+    "ppo": (ApplePPO, {}, None, False),
+    "ppo_lstm": (ApplePPO, {"backbone": "lstm"}, None, False),
+    "ham": (HAM, {}, None, False),
 }
 
 
@@ -136,8 +148,9 @@ def _train_run(
     threads: int,
 ) -> Path:
     torch.set_num_threads(threads)
-    algorithm, method_kwargs, sparse = METHODS[method]
-    train_env = sparse_id(env_id) if sparse else env_id
+    algorithm, method_kwargs, env_variant, evaluate_on_variant = METHODS[method]
+    train_env = env_variant(env_id) if env_variant else env_id
+    eval_env = train_env if evaluate_on_variant else env_id
     curve, checkpoint = out / "curve.csv", out / "checkpoint"
     if (out / "done").exists():
         return curve
@@ -159,8 +172,7 @@ def _train_run(
         )
         reset = True
     callbacks = [
-        # Evaluate on the dense env: the sparse variants differ in the loss weights only, not in the metrics.
-        CurveCallback(env_id, eval_every, eval_episodes, log_path=curve),
+        CurveCallback(eval_env, eval_every, eval_episodes, log_path=curve),
         # On-policy methods keep no buffer between rollouts; a resumed run starts a fresh rollout.
         AtomicCheckpointCallback(checkpoint_every, checkpoint, save_replay_buffer=isinstance(model, OffPolicyAlgorithm)),
     ]

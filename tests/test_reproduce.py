@@ -110,3 +110,15 @@ def test_on_policy_methods_run_and_resume_by_name(method, overrides, tmp_path):
     train_run(method, "CircleSquare-v0", 128, out, eval_every=32, eval_episodes=2, checkpoint_every=32,
               overrides=overrides)
     assert steps_of(out / "curve.csv") == [32, 64, 96, 128]
+
+
+def test_hide_and_seek_curves_are_base_returns_with_the_no_pred_ablation(tmp_path):
+    result = reproduce(tmp_path, 64, "--env", "CircleSquareHideAndSeek-v0", "--methods", "crossq", "crossq_no_pred",
+                       "--eval-every", "32")
+    assert result.returncode == 0, result.stderr[-3000:]
+    for method in ("crossq", "crossq_no_pred"):
+        curve = np.loadtxt(tmp_path / "CircleSquareHideAndSeek-v0" / method / "base_return.csv", delimiter=",",
+                           skiprows=1)
+        assert curve.shape == (2, 3) and list(curve[:, 0]) == [32, 64]
+    assert (tmp_path / "CircleSquareHideAndSeek-v0" / "curves.png").exists()
+    assert "crossq_no_pred" in result.stdout and "base_return" in result.stdout
