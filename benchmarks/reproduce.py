@@ -39,6 +39,8 @@ PAPER_STEPS = {
 }
 # Our ids whose paper data sits under another name
 PAPER_NAMES = {"MHSB-v0": "HAMTactileClassification-v0"}
+# Methods that the paper ran only in a longer experiment (CircleSquare, 10M steps), under that experiment's name
+PAPER_METHODS = {"ppo": "ppo_long", "ppo_lstm": "ppo_ham_long"}
 # Which metric each env's curves show
 CURVE_METRIC = {"TactileMNISTVolume-v0": "error", "Toolbox-v0": "error", "CircleSquareHideAndSeek-v0": "base_return"}
 # Metrics with one value per evaluation (no final/average, no training twin), filed as <metric>.csv
@@ -102,7 +104,10 @@ def aggregate(env_dir: Path, method: str, seeds: list[int], metric: str) -> dict
 
 
 def paper_curve(env: str, method: str, name: str) -> dict[str, np.ndarray] | None:
-    path = PAPER_CURVES / PAPER_NAMES.get(env, env) / method / f"{name}.csv"
+    folder = PAPER_CURVES / PAPER_NAMES.get(env, env)
+    if not (folder / method).exists():
+        method = PAPER_METHODS.get(method, method)
+    path = folder / method / f"{name}.csv"
     return read_columns(path) if path.exists() else None
 
 
