@@ -2,6 +2,9 @@
 
     python benchmarks/reproduce.py --env CircleSquare-v0 --methods crossq sac rand_act --seeds 0 1 2 \
         --steps 50000 --jobs 2 --out runs/reproduce
+    # other seeds for other methods: a second command, plotting the first one's methods beside its own
+    python benchmarks/reproduce.py --env CircleSquare-v0 --methods ppo ham --seeds 0 --also crossq \
+        --steps 50000 --out runs/reproduce
 
 Each (method, seed) is a resumable run of ``train_curve.py`` under ``<out>/<env>/runs/<method>/seed_<seed>``; a killed
 sweep restarted with the same command continues where it stopped and skips finished runs. The schedules run over
@@ -190,6 +193,9 @@ def main() -> None:
     parser.add_argument("--checkpoint-every", type=int, default=5000)
     parser.add_argument("--override", nargs="*", default=[], help="preset fields, e.g. learning_starts=1000")
     parser.add_argument("--backend", choices=["processes", "ray"], default="processes")
+    parser.add_argument("--also", nargs="*", default=[], choices=sorted(METHODS),
+                        help="methods aggregated by an earlier command (e.g. with other seeds): drawn and summarized "
+                             "beside --methods, not trained")
     args = parser.parse_args()
     schedule_steps = args.schedule_steps or PAPER_STEPS.get(args.env, args.steps)
     env_dir = args.out / args.env
@@ -218,8 +224,9 @@ def main() -> None:
     metric = CURVE_METRIC.get(args.env, "accuracy")
     for method in args.methods:
         aggregate(env_dir, method, args.seeds, metric)
-    plot(args.env, env_dir, args.methods, metric)
-    print("\n".join(summary(args.env, env_dir, args.methods, metric)))
+    shown = [*args.also, *(method for method in args.methods if method not in args.also)]
+    plot(args.env, env_dir, shown, metric)
+    print("\n".join(summary(args.env, env_dir, shown, metric)))
 
 
 if __name__ == "__main__":

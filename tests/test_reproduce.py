@@ -122,3 +122,7 @@ def test_hide_and_seek_curves_are_base_returns_with_the_no_pred_ablation(tmp_pat
         assert curve.shape == (2, 3) and list(curve[:, 0]) == [32, 64]
     assert (tmp_path / "CircleSquareHideAndSeek-v0" / "curves.png").exists()
     assert "crossq_no_pred" in result.stdout and "base_return" in result.stdout
+    # --also draws and summarizes methods of an earlier command without training them
+    again = reproduce(tmp_path, 64, "--env", "CircleSquareHideAndSeek-v0", "--methods", "crossq", "--also",
+                      "crossq_no_pred", "--eval-every", "32")
+    assert again.returncode == 0 and "crossq_no_pred" in again.stdout
