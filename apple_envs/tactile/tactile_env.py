@@ -277,6 +277,14 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
 
 
 # ------------------------------------------------------------------------------------------------------------ tasks
+def _folder_stamp(folder: str | os.PathLike, selected: Any) -> str:
+    """A folder's path and the name, size and time of each selected file: the cache key of what was built from it,
+    so that edited data is built again rather than read stale from the cache."""
+    files = sorted(p for p in Path(folder).rglob("*") if p.is_file() and selected(p))
+    stamps = "|".join(f"{p.relative_to(folder)}:{p.stat().st_size}:{p.stat().st_mtime_ns}" for p in files)
+    return f"{os.path.abspath(folder)}|{stamps}"
+
+
 def digit_objects(
     split: str,
     style: obj.DigitStyle,
@@ -293,21 +301,16 @@ def digit_objects(
     if mnist_dir is not None and mesh_dir is not None:
         raise ValueError("Give mnist_dir or mesh_dir, not both.")
     if mesh_dir is not None:
-        # Keyed by every file's name, size and time, so that an edited folder is rasterized again.
-        files = sorted(p for p in Path(mesh_dir).rglob("*") if p.suffix.lower() in obj.MESH_SUFFIXES)
-        stamp = "|".join(f"{p.relative_to(mesh_dir)}:{p.stat().st_size}:{p.stat().st_mtime_ns}" for p in files)
         everything = obj.cached_object_set(
-            f"meshes|{os.path.abspath(mesh_dir)}|{stamp}", lambda: obj.mesh_object_set(*obj.load_mesh_folder(mesh_dir))
+            f"meshes|{_folder_stamp(mesh_dir, lambda p: p.suffix.lower() in obj.MESH_SUFFIXES)}",
+            lambda: obj.mesh_object_set(*obj.load_mesh_folder(mesh_dir)),
         )
         held_out = np.arange(len(everything)) % 5 == 4
         return everything.subset(np.flatnonzero(held_out if split == "test" else ~held_out)[:max_objects])
-    if mnist_dir is not None:
-        source, loader = f"mnist:{os.path.abspath(mnist_dir)}", lambda: obj.mnist_idx_digits(mnist_dir, split)
-    else:
-        source, loader = "sklearn", lambda: obj.sklearn_digits(split)
+    source = "sklearn" if mnist_dir is None else f"mnist:{_folder_stamp(mnist_dir, lambda p: 'idx' in p.name)}"
 
     def build() -> obj.ObjectSet:
-        images, labels = loader()
+        images, labels = obj.sklearn_digits(split) if mnist_dir is None else obj.mnist_idx_digits(mnist_dir, split)
         return obj.digit_object_set(images[:max_objects], labels[:max_objects], style, seed)
 
     key = f"digits|{source}|{split}|{style.key()}|{max_objects}|{seed}"
