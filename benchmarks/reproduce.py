@@ -137,6 +137,8 @@ def plot(env: str, env_dir: Path, methods: list[str], metric: str) -> list[Path]
                     curve = read_columns(ours)
                     axis.plot(curve["x"], curve["y_mean"], color=color, label=f"{method} ({name}, ours)",
                               linestyle=":" if name.startswith("train") else "-")
+                    axis.fill_between(curve["x"], curve["y_mean"] - curve["y_std"], curve["y_mean"] + curve["y_std"],
+                                      color=color, alpha=0.2, linewidth=0)
                     break
             for name in names:
                 paper = paper_curve(env, method, name)
