@@ -327,16 +327,7 @@ class AppleAlgorithm:
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        replay_buffer.add(
-            observations=self._last_obs,
-            actions=buffer_action,
-            base_rewards=np.array([info["base_reward"] for info in infos]),
-            targets=np.stack([info["target"] for info in infos]),
-            weights=np.array([info["weight"] for info in infos]),
-            terminated=np.array([info["terminated"] for info in infos]),
-            dones=dones,
-            terminal_observations={i: infos[i]["terminal_observation"] for i in np.flatnonzero(dones)},
-        )
+        replay_buffer.add_adapter_step(self._last_obs, buffer_action, infos, dones)
         record_episode_metrics(self._running_metrics, self.episode_metrics, infos, dones)
         self._rollout_state.start_episodes(dones)
         self._last_obs = new_obs

@@ -128,6 +128,29 @@ class EpisodeReplayBuffer:
             self._env_slots[env_index] = self._claim_slot()
             self._env_steps[env_index] = 0
 
+    def add_adapter_step(
+        self,
+        observations: dict[str, np.ndarray],
+        actions: np.ndarray,
+        infos: list[dict],
+        dones: np.ndarray,
+        terminal_observations: dict[int, dict[str, np.ndarray]] | None = None,
+    ) -> None:
+        """:meth:`add` for one step of the env adapter, whose ``infos`` carry each sub-env's base reward, target,
+        loss weight, termination flag and (at an episode's end) terminal observation."""
+        if terminal_observations is None:
+            terminal_observations = {i: infos[i]["terminal_observation"] for i in np.flatnonzero(dones)}
+        self.add(
+            observations=observations,
+            actions=actions,
+            base_rewards=np.array([info["base_reward"] for info in infos]),
+            targets=np.stack([info["target"] for info in infos]),
+            weights=np.array([info["weight"] for info in infos]),
+            terminated=np.array([info["terminated"] for info in infos]),
+            dones=dones,
+            terminal_observations=terminal_observations,
+        )
+
     def discard_running_episodes(self) -> None:
         """Forget the unfinished episodes (after the envs were reset); their slots are rewritten from step 0."""
         self._env_steps[:] = 0

@@ -257,18 +257,9 @@ class EpisodicOnPolicyAlgorithm:
             if not callback.on_step():
                 return False
             self._update_info_buffer(infos, dones)
-            buffer.add(
-                observations=observation,
-                actions=actions,
-                base_rewards=np.array([info["base_reward"] for info in infos]),
-                targets=np.stack([info["target"] for info in infos]),
-                weights=np.array([info["weight"] for info in infos]),
-                terminated=np.array([info["terminated"] for info in infos]),
-                dones=dones,
-                terminal_observations={
-                    i: self._with_previous_action(infos[i]["terminal_observation"], actions[i]) for i in np.flatnonzero(dones)
-                },
-            )
+            terminal = {i: self._with_previous_action(infos[i]["terminal_observation"], actions[i])
+                        for i in np.flatnonzero(dones)}
+            buffer.add_adapter_step(observation, actions, infos, dones, terminal)
             record_episode_metrics(self._running_metrics, self.episode_metrics, infos, dones)
             history.start_episodes(dones)
             previous_action = np.where(dones[:, None], 0.0, actions).astype(np.float32)
