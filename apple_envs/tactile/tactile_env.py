@@ -193,7 +193,8 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
         self, inner_action: np.ndarray, prediction: Any, active: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         env_ids = np.flatnonzero(active)
-        if len(env_ids):
+        if len(env_ids) and self.render_mode is not None:
+            # Only the picture uses the prediction's quality: without rendering, step() scores the prediction once.
             self._record_prediction(prediction, env_ids)
         moved = np.clip(self.sensor_xy + self.max_step * inner_action, -self.sensor_limit, self.sensor_limit)
         for i in env_ids:
@@ -218,11 +219,9 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
         self.images[env_id], self.sensor_z[env_id] = self.sensor.render(patch)
 
     def _record_prediction(self, prediction: Any, env_ids: np.ndarray) -> None:
-        quality = self._prediction_quality(prediction, env_ids)
-        self._trail_quality[env_ids, self.time_steps[env_ids]] = quality
-        if self.render_mode is not None:
-            for i in env_ids:
-                self._caption_text[i] = self._caption(prediction, i)
+        self._trail_quality[env_ids, self.time_steps[env_ids]] = self._prediction_quality(prediction, env_ids)
+        for i in env_ids:
+            self._caption_text[i] = self._caption(prediction, i)
 
     def _observe(self) -> dict[str, np.ndarray]:
         position = np.concatenate(
