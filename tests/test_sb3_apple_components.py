@@ -10,7 +10,7 @@ from sb3_apple.common.buffers import EpisodeReplayBuffer
 from sb3_apple.common.prediction import TargetLayout
 from sb3_apple.common.presets import get_preset
 from sb3_apple.common.schedules import UpdateAccumulator, learning_rate_factor, linear_ramp
-from sb3_apple.common.torch_layers import Backbone, uses_vision_encoder
+from sb3_apple.common.torch_layers import Backbone, attention, dropout, uses_vision_encoder
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 
 TACTILE_SPACE = gym.spaces.Dict(
@@ -30,18 +30,43 @@ def random_sequences(space: gym.spaces.Dict, batch: int, steps: int, seed: int =
 
 @pytest.mark.parametrize("temporal_model", ["transformer", "lstm"])
 @pytest.mark.parametrize("space", ["glimpse", "tactile"])
-def test_backbone_is_causal(temporal_model, space):
+@pytest.mark.parametrize("training", [False, True])
+def test_backbone_is_causal(temporal_model, space, training):
     observation_space = TACTILE_SPACE if space == "tactile" else gym.make("CircleSquare-v0").observation_space
-    backbone = Backbone(observation_space, temporal_model).eval()
+    backbone = Backbone(observation_space, temporal_model).train(training)
     assert backbone.encoder.has_vision == (space == "tactile")
     sequences = random_sequences(observation_space, batch=3, steps=9)
     changed = {key: value.clone() for key, value in sequences.items()}
     for key, value in changed.items():
         value[:, 5:] = torch.as_tensor(observation_space[key].sample())  # change o_5 .. o_8
     with torch.no_grad():
-        states, changed_states = backbone(sequences), backbone(changed)
+        # In training mode, the same seed gives both passes the same dropout masks.
+        torch.manual_seed(0)
+        states = backbone(sequences)
+        torch.manual_seed(0)
+        changed_states = backbone(changed)
     torch.testing.assert_close(states[:, :5], changed_states[:, :5])
     assert not torch.allclose(states[:, 5:], changed_states[:, 5:])
+
+
+def test_dropout_keeps_each_element_with_probability_1_minus_p():
+    kept = dropout(torch.ones(500, 1000), 0.1, training=True)
+    assert kept.unique().tolist() == [0.0, pytest.approx(1 / 0.9)]
+    keep_rate = (kept > 0).float()
+    assert keep_rate.mean().item() == pytest.approx(0.9, abs=3e-3)
+    # Each of the four 16-bit lanes of a random integer is uniform, so no position pattern in the mask.
+    lanes = keep_rate.reshape(-1, 4).mean(dim=0)
+    torch.testing.assert_close(lanes, torch.full((4,), 0.9), atol=5e-3, rtol=0)
+    assert torch.equal(dropout(torch.ones(3), 0.1, training=False), torch.ones(3))
+
+
+@pytest.mark.parametrize("causal", [False, True])
+def test_attention_with_dropout_is_the_fused_attention_when_nothing_drops(causal):
+    q, k, v = torch.randn(3, 2, 4, 7, 8).unbind(0)
+    # p = 1e-9 rounds the drop threshold to 0: the written-out path runs, but keeps every weight.
+    written_out = attention(q, k, v, dropout_p=1e-9, causal=causal)
+    fused = torch.nn.functional.scaled_dot_product_attention(q, k, v, is_causal=causal)
+    torch.testing.assert_close(written_out, fused)
 
 
 def test_vision_encoder_is_chosen_by_size():

@@ -7,6 +7,7 @@ depend on ``o_0..o_t`` only. Right padding is harmless: with causal attention, p
 
 from __future__ import annotations
 
+import functools
 import math
 
 import gymnasium as gym
@@ -19,16 +20,79 @@ CRITIC_NORMS = ("batch_norm", "batch_renorm", "none")
 VIT_MIN_PIXELS = 101  # as the authors' code: smaller images (5x5 glimpses) are flattened instead
 
 
-def sinusoidal_encoding(positions: torch.Tensor, dims: int) -> torch.Tensor:
-    """The sine/cosine positional encoding of Vaswani et al. for integer positions, shape ``positions.shape + (dims,)``."""
-    frequencies = torch.exp(
-        torch.arange(0, dims, 2, device=positions.device, dtype=torch.float32) * (-math.log(10000.0) / dims)
-    )
-    angles = positions.to(torch.float32)[..., None] * frequencies
-    encoding = torch.zeros(*positions.shape, dims, device=positions.device)
-    encoding[..., 0::2] = torch.sin(angles)
-    encoding[..., 1::2] = torch.cos(angles)[..., : dims // 2]
+@functools.lru_cache(maxsize=64)
+def sinusoidal_encoding(steps: int, dims: int, device: torch.device) -> torch.Tensor:
+    """The sine/cosine positional encoding of Vaswani et al. for positions ``0..steps-1``, shape ``(steps, dims)``.
+
+    Cached: it is the same in every forward pass, and building it costs a dozen small ops (never modify the result).
+    """
+    positions = torch.arange(steps, device=device, dtype=torch.float32)
+    frequencies = torch.exp(torch.arange(0, dims, 2, device=device, dtype=torch.float32) * (-math.log(10000.0) / dims))
+    angles = positions[:, None] * frequencies
+    encoding = torch.zeros(steps, dims, device=device)
+    encoding[:, 0::2] = torch.sin(angles)
+    encoding[:, 1::2] = torch.cos(angles)[:, : dims // 2]
     return encoding
+
+
+def dropout(x: torch.Tensor, p: float, training: bool) -> torch.Tensor:
+    """Inverted dropout, as ``nn.functional.dropout``, with a faster mask on the CPU.
+
+    torch's CPU dropout draws one Bernoulli sample per element (~6 ns each), which made mask generation a fifth of an
+    APPLE update on the CPU. Here one 64-bit random integer gives four 15-bit uniforms (~0.5 ns per element); the keep
+    probability is quantized to 1/32768 (0.900004 for p = 0.1). Other devices use torch's own fused dropout.
+    """
+    if not training or p == 0.0:
+        return x
+    if x.device.type != "cpu":
+        return nn.functional.dropout(x, p, training=True)
+    return x * _keep_mask(x.shape, p, x.device)
+
+
+def _keep_mask(shape: torch.Size, p: float, device: torch.device) -> torch.Tensor:
+    """``1 / (1 - p)`` where an element is kept (probability ``1 - p``), else 0."""
+    count = math.prod(shape)
+    # random_() on int64 draws from [0, 2^63 - 1]; masking each 16-bit lane to 15 bits keeps all four lanes uniform.
+    bits = torch.empty((count + 3) // 4, dtype=torch.int64, device=device).random_()
+    uniform15 = bits.view(torch.int16)[:count].view(shape) & 0x7FFF
+    return (uniform15 >= round(p * 32768)) * (1.0 / (1.0 - p))
+
+
+class Dropout(nn.Module):
+    """``nn.Dropout`` on :func:`dropout`.
+
+    :param p: Probability of zeroing an element.
+    """
+
+    def __init__(self, p: float):
+        super().__init__()
+        self.p = p
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return dropout(x, self.p, self.training)
+
+    def extra_repr(self) -> str:
+        return f"p={self.p}"
+
+
+@functools.lru_cache(maxsize=64)
+def _future_mask(steps: int, device: torch.device) -> torch.Tensor:
+    """True above the diagonal: the positions that a causal query must not attend to (never modify the result)."""
+    return torch.ones(steps, steps, dtype=torch.bool, device=device).triu(1)
+
+
+def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout_p: float, causal: bool) -> torch.Tensor:
+    """Multi-head attention ``(B, heads, T, d)``, dropout on the attention weights.
+
+    ``scaled_dot_product_attention`` is torch's fused kernel; with dropout on the CPU it falls back to its unfused math
+    path with torch's slow Bernoulli masks, so that path is written out here with :func:`dropout` instead.
+    """
+    if dropout_p == 0.0 or q.device.type != "cpu":
+        return nn.functional.scaled_dot_product_attention(q, k, v, dropout_p=dropout_p, is_causal=causal)
+    scores = (q * (q.shape[-1] ** -0.5)) @ k.transpose(-2, -1)
+    if causal:
+        scores = scores.masked_fill(_future_mask(q.shape[-2], q.device), float("-inf"))
+    return dropout(scores.softmax(dim=-1), dropout_p, training=True) @ v
 
 
 def uses_vision_encoder(space: gym.Space, patch_size: int = 8) -> bool:
@@ -149,11 +213,11 @@ class PreLNBlock(nn.Module):
         self.mlp = nn.Sequential(
             nn.Linear(width, feedforward_dim),
             nn.ReLU(),
-            nn.Dropout(dropout),
+            Dropout(dropout),
             nn.Linear(feedforward_dim, width),
-            nn.Dropout(dropout),
+            Dropout(dropout),
         )
-        self.output_dropout = nn.Dropout(dropout)
+        self.output_dropout = Dropout(dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         batch, steps, width = x.shape
@@ -162,9 +226,7 @@ class PreLNBlock(nn.Module):
             .reshape(batch, steps, 3, self.num_heads, width // self.num_heads)
             .permute(2, 0, 3, 1, 4)
         )
-        attended = nn.functional.scaled_dot_product_attention(
-            q, k, v, dropout_p=self.dropout if self.training else 0.0, is_causal=self.causal
-        )
+        attended = attention(q, k, v, self.dropout if self.training else 0.0, self.causal)
         attended = attended.transpose(1, 2).reshape(batch, steps, width)
         x = x + self.output_dropout(self.attention_output(attended))
         return x + self.mlp(self.mlp_norm(x))
@@ -193,7 +255,7 @@ class CausalTransformer(nn.Module):
         super().__init__()
         self.model_dim = model_dim
         self.input_projection = nn.Linear(input_dim, model_dim)
-        self.input_dropout = nn.Dropout(dropout)
+        self.input_dropout = Dropout(dropout)
         self.blocks = nn.Sequential(
             *(PreLNBlock(model_dim, num_heads, feedforward_dim, dropout, causal=True) for _ in range(num_layers))
         )
@@ -201,10 +263,8 @@ class CausalTransformer(nn.Module):
 
     def forward(self, embeddings: torch.Tensor) -> torch.Tensor:
         """``(B, T, input_dim)`` -> ``(B, T, model_dim)``; position ``t`` sees positions ``0..t`` only."""
-        steps = embeddings.shape[1]
-        positions = torch.arange(steps, device=embeddings.device)
         x = self.input_projection(embeddings) * math.sqrt(self.model_dim)
-        x = self.input_dropout(x + sinusoidal_encoding(positions, self.model_dim))
+        x = self.input_dropout(x + sinusoidal_encoding(embeddings.shape[1], self.model_dim, embeddings.device))
         return self.blocks(x)
 
 
