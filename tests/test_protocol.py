@@ -50,6 +50,7 @@ def test_protocol_attributes_and_namespaced_id(env_id):
 def test_reward_identity_and_torch_loss(env_id):
     env = gym.make(env_id).unwrapped
     env.reset(seed=3)
+    env.action_space.seed(3)
     terminated = False
     while not terminated:
         action = env.action_space.sample()
@@ -66,7 +67,8 @@ def test_reward_identity_and_torch_loss(env_id):
                 else torch.as_tensor(target)
             )
             torch_loss = env.loss_fn.torch(torch.as_tensor(action["prediction"]), torch_target)
-            assert float(torch_loss) == pytest.approx(float(loss), abs=1e-6)
+            # float32 against float64: relative, since regression losses in the env's units can be large
+            assert float(torch_loss) == pytest.approx(float(loss), rel=1e-5, abs=1e-6)
             assert "metrics" in info["prediction"]
 
 
