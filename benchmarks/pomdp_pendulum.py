@@ -1,11 +1,12 @@
 """Memory SAC for any POMDP: AppleSAC against SB3's plain SAC on Pendulum-v1 without its angular velocity.
 
-    python benchmarks/pomdp_pendulum.py --steps 30000 --seeds 0 1 2
+    python benchmarks/pomdp_pendulum.py --steps 10000 --seeds 0 1
 
 Both see only (cos theta, sin theta), so the velocity must be inferred from the history. AppleSAC gets the protocol
 from `apple_envs.ActivePerceptionWrapper` with an empty prediction, i.e. it is a transformer-memory SAC; SB3's SAC
 gets the same masked observation without memory. Both use their own defaults except AppleSAC's batch (episodes) and
-learning start, given here. Prints the mean evaluation return over 10 episodes per seed, and the wall time.
+learning start, given here. For scale, two references: a uniformly random policy and SB3's SAC on the full
+observation (velocity included). Prints the mean evaluation return over 10 episodes per seed, and the wall time.
 """
 
 from __future__ import annotations
@@ -40,30 +41,56 @@ def run_apple_sac(steps: int, seed: int, episodes: int, batch_size: int, learnin
     return evaluate_active_perception(model, env, episodes)["return"]
 
 
-def run_sb3_sac(steps: int, seed: int, episodes: int, learning_starts: int) -> float:
-    model = SAC("MlpPolicy", masked_pendulum(), seed=seed, learning_starts=learning_starts)
+def run_sb3_sac(steps: int, seed: int, episodes: int, learning_starts: int, masked: bool = True) -> float:
+    make_env = masked_pendulum if masked else lambda: gym.make("Pendulum-v1")
+    model = SAC("MlpPolicy", make_env(), seed=seed, learning_starts=learning_starts)
     model.learn(steps)
-    return float(evaluate_policy(model, Monitor(masked_pendulum()), n_eval_episodes=episodes)[0])
+    return float(evaluate_policy(model, Monitor(make_env()), n_eval_episodes=episodes)[0])
+
+
+def run_random(seed: int, episodes: int) -> float:
+    env = gym.make("Pendulum-v1")
+    env.action_space.seed(seed)
+    returns = []
+    for episode in range(episodes):
+        env.reset(seed=seed * episodes + episode)
+        total, done = 0.0, False
+        while not done:
+            _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+            total, done = total + float(reward), terminated or truncated
+        returns.append(total)
+    return float(np.mean(returns))
+
+
+AGENTS = {
+    "apple_sac": "AppleSAC (memory)",
+    "sac": "SB3 SAC (no memory)",
+    "random": "random policy",
+    "sac_full": "SB3 SAC (full obs.)",
+}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=30_000)
+    parser.add_argument("--steps", type=int, default=10_000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--episodes", type=int, default=10)
-    parser.add_argument("--batch-size", type=int, default=8, help="AppleSAC batch, in 200-step episodes")
+    parser.add_argument("--batch-size", type=int, default=2, help="AppleSAC batch, in 200-step episodes")
     parser.add_argument("--learning-starts", type=int, default=1000)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--agents", nargs="+", default=list(AGENTS), choices=list(AGENTS))
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"masked Pendulum-v1, {args.steps} steps, evaluation return over {args.episodes} episodes")
-    for name in ("AppleSAC (memory)", "SB3 SAC (no memory)"):
-        returns, start = [], time.perf_counter()
-        for seed in args.seeds:
-            if name.startswith("AppleSAC"):
-                returns.append(run_apple_sac(args.steps, seed, args.episodes, args.batch_size, args.learning_starts))
-            else:
-                returns.append(run_sb3_sac(args.steps, seed, args.episodes, args.learning_starts))
+    runs = {
+        "apple_sac": lambda seed: run_apple_sac(args.steps, seed, args.episodes, args.batch_size, args.learning_starts),
+        "sac": lambda seed: run_sb3_sac(args.steps, seed, args.episodes, args.learning_starts),
+        "random": lambda seed: run_random(seed, args.episodes),
+        "sac_full": lambda seed: run_sb3_sac(args.steps, seed, args.episodes, args.learning_starts, masked=False),
+    }
+    for agent in args.agents:
+        name, start = AGENTS[agent], time.perf_counter()
+        returns = [runs[agent](seed) for seed in args.seeds]
         minutes = (time.perf_counter() - start) / 60
         print(f"{name:<22} return {np.mean(returns):8.1f} +- {np.std(returns):6.1f} "
               f"(seeds {args.seeds}, {minutes:.1f} min)", flush=True)
