@@ -69,6 +69,17 @@ def test_attention_with_dropout_is_the_fused_attention_when_nothing_drops(causal
     torch.testing.assert_close(written_out, fused)
 
 
+def test_training_pass_after_an_inference_mode_pass_backpropagates():
+    # The positional encoding and the causal mask are cached on first use, which must not pin them as inference tensors.
+    observation_space = gym.make("CircleSquare-v0").observation_space
+    backbone = Backbone(observation_space, transformer_kwargs={"num_layers": 1}).train()
+    sequences = random_sequences(observation_space, batch=2, steps=23)  # a length no other test has cached
+    with torch.inference_mode():
+        backbone(sequences)
+    backbone(sequences).sum().backward()
+    assert backbone.temporal.input_projection.weight.grad is not None
+
+
 def test_vision_encoder_is_chosen_by_size():
     assert uses_vision_encoder(TACTILE_SPACE["sensor_img"])
     assert not uses_vision_encoder(gym.spaces.Box(0, 1, (5, 5, 3), np.float32))  # a 75-pixel glimpse is flattened

@@ -26,20 +26,21 @@ def sinusoidal_encoding(steps: int, dims: int, device: torch.device) -> torch.Te
 
     Cached: it is the same in every forward pass, and building it costs a dozen small ops (never modify the result).
     """
-    positions = torch.arange(steps, device=device, dtype=torch.float32)
-    frequencies = torch.exp(torch.arange(0, dims, 2, device=device, dtype=torch.float32) * (-math.log(10000.0) / dims))
-    angles = positions[:, None] * frequencies
-    encoding = torch.zeros(steps, dims, device=device)
-    encoding[:, 0::2] = torch.sin(angles)
-    encoding[:, 1::2] = torch.cos(angles)[:, : dims // 2]
-    return encoding
+    with torch.inference_mode(False):  # a cached inference tensor could not be used by autograd later
+        positions = torch.arange(steps, device=device, dtype=torch.float32)
+        exponents = torch.arange(0, dims, 2, device=device, dtype=torch.float32) * (-math.log(10000.0) / dims)
+        angles = positions[:, None] * torch.exp(exponents)
+        encoding = torch.zeros(steps, dims, device=device)
+        encoding[:, 0::2] = torch.sin(angles)
+        encoding[:, 1::2] = torch.cos(angles)[:, : dims // 2]
+        return encoding
 
 
 def dropout(x: torch.Tensor, p: float, training: bool) -> torch.Tensor:
     """Inverted dropout, as ``nn.functional.dropout``, with a faster mask on the CPU.
 
-    torch's CPU dropout draws one Bernoulli sample per element (~6 ns each), which made mask generation a fifth of an
-    APPLE update on the CPU. Here one 64-bit random integer gives four 15-bit uniforms (~0.5 ns per element); the keep
+    torch's CPU dropout draws one Bernoulli sample per element (~6 ns each), which made mask generation a tenth of a
+    CircleSquare update on the CPU and a fifth with the ViT. Here one 64-bit random integer gives four 15-bit uniforms (~0.5 ns per element); the keep
     probability is quantized to 1/32768 (0.900004 for p = 0.1). Other devices use torch's own fused dropout.
     """
     if not training or p == 0.0:
@@ -78,7 +79,8 @@ class Dropout(nn.Module):
 @functools.lru_cache(maxsize=64)
 def _future_mask(steps: int, device: torch.device) -> torch.Tensor:
     """True above the diagonal: the positions that a causal query must not attend to (never modify the result)."""
-    return torch.ones(steps, steps, dtype=torch.bool, device=device).triu(1)
+    with torch.inference_mode(False):  # masked_fill saves the mask for backward, which an inference tensor cannot be
+        return torch.ones(steps, steps, dtype=torch.bool, device=device).triu(1)
 
 
 def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout_p: float, causal: bool) -> torch.Tensor:
