@@ -40,8 +40,9 @@ def dropout(x: torch.Tensor, p: float, training: bool) -> torch.Tensor:
     """Inverted dropout, as ``nn.functional.dropout``, with a faster mask on the CPU.
 
     torch's CPU dropout draws one Bernoulli sample per element (~6 ns each), which made mask generation a tenth of a
-    CircleSquare update on the CPU and a fifth with the ViT. Here one 64-bit random integer gives four 15-bit uniforms (~0.5 ns per element); the keep
-    probability is quantized to 1/32768 (0.900004 for p = 0.1). Other devices use torch's own fused dropout.
+    CircleSquare update on the CPU and a fifth with the ViT. Here one 64-bit random integer gives four 15-bit uniforms
+    (~0.5 ns per element); the keep probability is quantized to 1/32768 (0.900004 for p = 0.1). Other devices use
+    torch's own fused dropout.
     """
     if not training or p == 0.0:
         return x
