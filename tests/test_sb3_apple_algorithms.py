@@ -167,10 +167,10 @@ def test_eval_and_checkpoint_callbacks(tmp_path):
 def test_evaluation_reports_the_base_return_without_the_loss():
     model = AppleCrossQ("CircleSquareHideAndSeek-v0", **SMALL)
     results = evaluate_active_perception(model, make_active_perception_vec_env("CircleSquareHideAndSeek-v0", 2), 4)
-    # return = base return - summed prediction losses, and an untrained predictor's losses are positive
+    # return = base return - summed prediction losses, and cross-entropies are positive. (No lower bound: an untrained
+    # predictor can be confidently right on all episodes of a class it happens to favour.)
     assert results["return"] < results["base_return"]
-    loss_sum = results["base_return"] - results["return"]
-    assert 32 * 0.1 < loss_sum < 32 * 20  # 32 steps of a normalized cross-entropy
+    assert results["base_return"] - results["return"] < 32 * 20  # 32 steps of a normalized cross-entropy
 
 
 def test_logged_metrics(tmp_path):
