@@ -60,21 +60,11 @@ def _keep_mask(shape: torch.Size, p: float, device: torch.device) -> torch.Tenso
     return (uniform15 >= round(p * 32768)) * (1.0 / (1.0 - p))
 
 
-class Dropout(nn.Module):
-    """``nn.Dropout`` on :func:`dropout`.
-
-    :param p: Probability of zeroing an element.
-    """
-
-    def __init__(self, p: float):
-        super().__init__()
-        self.p = p
+class Dropout(nn.Dropout):
+    """``nn.Dropout`` (same arguments) on :func:`dropout`."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return dropout(x, self.p, self.training)
-
-    def extra_repr(self) -> str:
-        return f"p={self.p}"
 
 
 @functools.lru_cache(maxsize=64)
