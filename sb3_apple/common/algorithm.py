@@ -22,7 +22,7 @@ from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
 from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
 from sb3_apple.common.history import EpisodeHistory, batch_observation
 from sb3_apple.common.presets import DEFAULT_N_ENVS, ApplePreset, get_preset
-from sb3_apple.common.schedules import UpdateAccumulator, learning_rate_factor, linear_ramp
+from sb3_apple.common.schedules import UpdateAccumulator, cumulative_updates, learning_rate_factor, linear_ramp
 from sb3_apple.common.torch_layers import uses_vision_encoder
 from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env, sb3_wrap_env
 
@@ -32,6 +32,11 @@ PURE_RL_PREDICTION_SCALE = 10.0  # our choice: logits in [-10, 10] span probabil
 
 def masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return (values * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+def flat(x: torch.Tensor) -> torch.Tensor:
+    """``(B, L, D)`` -> ``(B * L, D)``."""
+    return x.reshape(-1, x.shape[-1])
 
 
 def observation_has_vision(observation_space: gym.spaces.Dict) -> bool:
@@ -53,6 +58,9 @@ class AppleAlgorithm:
     # False for the fixed-control baselines (APPLE-RND, APPLE-GRID): their actions come from _control_actions and only
     # the critic, the backbone and the prediction head train.
     trains_actor: bool = True
+    # False for APPLE-RND and APPLE-GRID, as the authors run them (``disable_critic_update``): no critic step, so only
+    # the prediction loss trains the backbone.
+    trains_critic: bool = True
 
     def __init__(
         self,
@@ -63,6 +71,7 @@ class AppleAlgorithm:
         backbone: str = "transformer",
         pure_rl: bool = False,
         buffer_size: int | None = None,
+        count_reset_steps: bool = True,
         transformer_kwargs: dict[str, Any] | None = None,
         vit_kwargs: dict[str, Any] | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -77,6 +86,7 @@ class AppleAlgorithm:
         vec_env, preset = self._resolve(env, n_envs, env_kwargs, preset_overrides)
         self._init_apple_state(preset, backbone, schedule_horizon, transformer_kwargs, vit_kwargs)
         self.buffer_size_override = buffer_size
+        self.count_reset_steps = count_reset_steps
         self.pure_rl = pure_rl
         super().__init__(
             policy=self.apple_policy_class,
@@ -133,6 +143,7 @@ class AppleAlgorithm:
         self.vit_kwargs = vit_kwargs
         self.update_accumulator = UpdateAccumulator()
         self.n_critic_updates = 0
+        self._pending_reset_steps = 0
         self.episode_metrics: deque[dict[str, np.ndarray]] = deque(maxlen=EPISODE_STATS_WINDOW)
         self._running_metrics: list[list[dict[str, float]]] = []
         self._rollout_state: EpisodeHistory | None = None
@@ -183,11 +194,11 @@ class AppleAlgorithm:
     def _make_replay_buffer(self) -> EpisodeReplayBuffer:
         if self.buffer_size_override is not None:
             buffer_size = self.buffer_size_override
-        elif observation_has_vision(self.observation_space):
-            buffer_size = self.preset.vision_buffer_size
         else:
-            # Without images the whole run fits: the buffer holds every transition.
+            # Without images the whole run fits: the buffer holds every transition. With images, the authors' cap.
             buffer_size = self.schedule_horizon + (self.n_envs + 1) * self.max_episode_steps
+            if observation_has_vision(self.observation_space):
+                buffer_size = min(buffer_size, self.preset.vision_buffer_size_per_env * self.n_envs)
         return EpisodeReplayBuffer(
             buffer_size,
             self.observation_space,
@@ -234,8 +245,21 @@ class AppleAlgorithm:
         preset = self.preset
         return linear_ramp(preset.initial_utd, preset.final_utd, preset.utd_ramp_fraction, self.progress)
 
+    def learning_rate_progress(self) -> float:
+        """Progress of the learning-rate schedules: the share of the run's updates made so far (the authors' code),
+        or of its env steps (``lr_schedule_unit="env_steps"``)."""
+        preset = self.preset
+        if preset.lr_schedule_unit == "env_steps":
+            return self.progress
+        if preset.lr_schedule_unit != "updates":
+            raise ValueError(f"lr_schedule_unit must be 'updates' or 'env_steps', got {preset.lr_schedule_unit!r}.")
+        total = cumulative_updates(
+            preset.initial_utd, preset.final_utd, preset.utd_ramp_fraction, 1.0, max(1, self.schedule_horizon or 1)
+        )
+        return min(1.0, self.n_critic_updates / max(total, 1.0))
+
     def _set_learning_rates(self) -> None:
-        factor = learning_rate_factor(self.preset.lr_schedule, self.progress, self.preset.lr_warmup_fraction)
+        factor = learning_rate_factor(self.preset.lr_schedule, self.learning_rate_progress(), self.preset.lr_warmup_fraction)
         for optimizer, base in (
             (self.policy.actor_optimizer, self.preset.actor_learning_rate),
             (self.policy.critic_optimizer, self.preset.critic_learning_rate),
@@ -328,6 +352,14 @@ class AppleAlgorithm:
         infos: list[dict[str, Any]],
     ) -> None:
         replay_buffer.add_adapter_step(self._last_obs, buffer_action, infos, dones)
+        if self.count_reset_steps:
+            # ap_gym's NEXT_STEP autoreset spends one env step on every reset, and the authors' code counts it: their
+            # x-axis, learning_starts, UTD and schedules run on T + 1 counted steps per T-step episode. SB3's adapter
+            # resets inside the last step, so that step is counted here.
+            ended = int(np.count_nonzero(dones))
+            self.num_timesteps += ended
+            if self.num_timesteps > self.learning_starts:
+                self._pending_reset_steps += ended
         record_episode_metrics(self._running_metrics, self.episode_metrics, infos, dones)
         self._rollout_state.start_episodes(dones)
         self._last_obs = new_obs
@@ -346,8 +378,10 @@ class AppleAlgorithm:
         next_states: torch.Tensor,
         next_actions: torch.Tensor,
         batch: EpisodeBatch,
+        valid: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``Q_j(h_t, a_t)`` with gradient and ``Q_j(h_{t+1}, a')`` without, both ``(n_critics, N)``."""
+        """``Q_j(h_t, a_t)`` with gradient and ``Q_j(h_{t+1}, a')`` without, both ``(n_critics, N)``, for the ``N``
+        steps that exist (``valid``, the flattened ``batch.mask``)."""
         raise NotImplementedError(f"{type(self).__name__} must define how its critics value states (see AppleCrossQ).")
 
     def _after_critic_step(self) -> None:
@@ -357,7 +391,8 @@ class AppleAlgorithm:
         """Run the updates due for ``gradient_steps`` new env transitions at the current UTD ratio."""
         if self.replay_buffer.num_episodes == 0:
             return  # episodes longer than learning_starts: nothing to sample before the first one ends
-        num_updates = self.update_accumulator.updates_for(gradient_steps, self.current_utd())
+        new_steps, self._pending_reset_steps = gradient_steps + self._pending_reset_steps, 0
+        num_updates = self.update_accumulator.updates_for(new_steps, self.current_utd())
         if num_updates == 0:
             return
         self.policy.set_training_mode(True)
@@ -370,38 +405,8 @@ class AppleAlgorithm:
     def _update(self, batch: EpisodeBatch) -> None:
         policy, layout, mask = self.policy, self.target_layout, batch.mask.float()
         alpha = self.log_ent_coef.exp().detach()
-
-        # 1. One backbone pass over o_0..o_L: h[:, t] depends on o_0..o_t, so h[:, :-1] are the states h_t at which
-        #    a_t was taken and h[:, 1:] the next states h_{t+1}.
-        states_all = policy.backbone(batch.observations)
-        states, next_states = states_all[:, :-1], states_all[:, 1:]
-
-        with torch.no_grad():
-            # 2. Recompute the reward with the current prediction head: the prediction from h_t (o_0..o_t) is scored
-            #    against targets[:, t], the label of step t, by the env's own loss, weighted by w_t (weights[:, t]).
-            # (PURE-RL scores the prediction stored in the action, so the reward is the one the env gave.)
-            prediction_loss_now = layout.torch_loss(
-                self._predictions(states, batch.actions), batch.targets, batch.weights
-            )
-            rewards = batch.base_rewards - prediction_loss_now
-            next_actions, next_log_prob = policy.sample_action(next_states)
-
-        # 3. Critic target: r~_t + gamma (1 - done) (min_j Q_j(h_{t+1}, a') - alpha log pi(a'|h_{t+1})).
-        flat = lambda x: x.reshape(-1, x.shape[-1])  # noqa: E731
-        q_now, q_next = self._critic_values(
-            flat(states), flat(batch.actions), flat(next_states), flat(next_actions), batch
-        )
-        not_done = 1.0 - batch.terminated.float().reshape(-1)
-        next_value = q_next.min(dim=0).values - alpha * next_log_prob.reshape(-1)
-        target_q = (rewards.reshape(-1) + self.gamma * not_done * next_value).detach()
-        flat_mask = mask.reshape(-1)
-        critic_loss = sum(masked_mean((q - target_q) ** 2, flat_mask) for q in q_now)
-        self._record("critic_loss", critic_loss)
-        self._record("reward_recomputed", masked_mean(rewards, mask))
-        policy.critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        policy.critic_optimizer.step()
-        self._after_critic_step()
+        if self.trains_critic:
+            self._critic_step(batch, alpha)
         self.n_critic_updates += 1
 
         # 4. Every policy_delay-th critic update, some actor steps: the actor loss alpha log pi - min_j Q_j(sg(h), a)
@@ -413,9 +418,9 @@ class AppleAlgorithm:
             if self.pure_rl:  # the label reaches PURE-RL through the reward only
                 prediction_loss = torch.zeros((), device=self.device)
             else:
-                weighted_mask = mask * batch.weights
+                # The mean of w_t * loss_t over the episode's steps, as the authors' code takes it (not over sum w_t).
                 step_losses = layout.torch_loss(policy.prediction_head(states), batch.targets, batch.weights)
-                prediction_loss = (step_losses * mask).sum() / weighted_mask.sum().clamp_min(1.0)
+                prediction_loss = masked_mean(step_losses, mask)
                 self._record("prediction_loss", prediction_loss)
             if not self.trains_actor:  # fixed control: only the predictor (and the backbone) learn here
                 policy.actor_optimizer.zero_grad(set_to_none=True)
@@ -437,6 +442,43 @@ class AppleAlgorithm:
             self.ent_coef_optimizer.step()
             alpha = self.log_ent_coef.exp().detach()
             self._record("ent_coef_loss", entropy_coef_loss)
+
+    def _critic_step(self, batch: EpisodeBatch, alpha: torch.Tensor) -> None:
+        """One critic update on ``batch`` (steps 1 to 3 of the update)."""
+        policy, layout, mask = self.policy, self.target_layout, batch.mask.float()
+
+        # 1. One backbone pass over o_0..o_L: h[:, t] depends on o_0..o_t, so h[:, :-1] are the states h_t at which
+        #    a_t was taken and h[:, 1:] the next states h_{t+1}.
+        states_all = policy.backbone(batch.observations)
+        states, next_states = states_all[:, :-1], states_all[:, 1:]
+
+        with torch.no_grad():
+            # 2. Recompute the reward with the current prediction head: the prediction from h_t (o_0..o_t) is scored
+            #    against targets[:, t], the label of step t, by the env's own loss, weighted by w_t (weights[:, t]).
+            # (PURE-RL scores the prediction stored in the action, so the reward is the one the env gave.)
+            prediction_loss_now = layout.torch_loss(
+                self._predictions(states, batch.actions), batch.targets, batch.weights
+            )
+            rewards = batch.base_rewards - prediction_loss_now
+            next_actions, next_log_prob = policy.sample_action(next_states)
+
+        # 3. Critic target: r~_t + gamma (1 - done) (min_j Q_j(h_{t+1}, a') - alpha log pi(a'|h_{t+1})). Only the
+        #    steps that exist reach the critics, so padding never enters their normalization statistics.
+        valid = batch.mask.reshape(-1)
+        q_now, q_next = self._critic_values(
+            flat(states)[valid], flat(batch.actions)[valid], flat(next_states)[valid], flat(next_actions)[valid],
+            batch, valid,
+        )
+        not_done = 1.0 - batch.terminated.reshape(-1)[valid].float()
+        next_value = q_next.min(dim=0).values - alpha * next_log_prob.reshape(-1)[valid]
+        target_q = (rewards.reshape(-1)[valid] + self.gamma * not_done * next_value).detach()
+        critic_loss = sum(((q - target_q) ** 2).mean() for q in q_now)
+        self._record("critic_loss", critic_loss)
+        self._record("reward_recomputed", masked_mean(rewards, mask))
+        policy.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        policy.critic_optimizer.step()
+        self._after_critic_step()
 
     def _record(self, name: str, value: torch.Tensor) -> None:
         # Kept on the device: one host sync per train() call, not one per update. On the CPU a check costs nothing,

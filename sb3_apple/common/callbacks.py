@@ -25,9 +25,12 @@ def evaluation_env_id(env_id: str) -> str:
 
 
 def evaluate_active_perception(
-    model: Any, env: ActivePerceptionVecEnv, num_episodes: int, deterministic: bool = True
+    model: Any, env: ActivePerceptionVecEnv, num_episodes: int, deterministic: bool = False
 ) -> dict[str, float]:
     """Run ``num_episodes`` whole episodes and summarize their prediction metrics.
+
+    The policy acts without dropout and with running normalization statistics; by default it samples its actions, as
+    the authors' evaluation does (their curves are measured so); ``deterministic=True`` takes the mean action instead.
 
     :return: ``<metric>_final``, ``<metric>_avg`` and ``<metric>_glance_<k>`` per metric, plus ``return`` (the
         env's reward, loss included) and ``base_return`` (the base reward only, e.g. HideAndSeek's score).
@@ -62,7 +65,7 @@ class AppleEvalCallback(BaseCallback):
     :param eval_freq: Env steps (summed over training envs) between evaluations.
     :param num_episodes: Episodes per evaluation.
     :param n_envs: Parallel evaluation envs when ``eval_env`` is an id.
-    :param deterministic: Act with the mean action.
+    :param deterministic: Act with the mean action; the default samples actions, the authors' evaluation protocol.
     :param log_path: Optional CSV file that receives one row per evaluation.
     """
 
@@ -72,7 +75,7 @@ class AppleEvalCallback(BaseCallback):
         eval_freq: int = 10_000,
         num_episodes: int = 100,
         n_envs: int = 16,
-        deterministic: bool = True,
+        deterministic: bool = False,
         log_path: str | os.PathLike | None = None,
         verbose: int = 0,
     ):

@@ -15,9 +15,25 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from sb3_apple.common.torch_layers import Backbone, QNetwork
+from sb3_apple.common.torch_layers import Backbone, QNetwork, WEIGHT_INITS, flax_initialize
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+LOG_STD_BOUNDS = ("tanh", "clamp")
+
+
+def bound_log_std(raw: torch.Tensor, bound: str) -> torch.Tensor:
+    """The actor's raw log-std output -> a log-std in ``[LOG_STD_MIN, LOG_STD_MAX]``.
+
+    ``"tanh"`` (the authors' code): ``min + (max - min) / 2 * (tanh(2 raw / (max - min)) + 1)``, smooth, with slope 1
+    at 0, so an untrained actor (raw ~ 0) starts at log-std -1.5 (sigma 0.22). ``"clamp"``: a hard clamp, as SB3 and
+    CleanRL do, so the actor starts at sigma ~ 1.
+    """
+    if bound == "tanh":
+        span = LOG_STD_MAX - LOG_STD_MIN
+        return LOG_STD_MIN + 0.5 * span * (torch.tanh(raw * (2.0 / span)) + 1.0)
+    if bound == "clamp":
+        return raw.clamp(LOG_STD_MIN, LOG_STD_MAX)
+    raise ValueError(f"log_std_bound must be one of {LOG_STD_BOUNDS}, got {bound!r}.")
 
 
 def _adamw(parameters: list[nn.Parameter], learning_rate: float, weight_decay: float) -> torch.optim.AdamW:
@@ -48,6 +64,11 @@ class ApplePolicy(BasePolicy):
     :param actor_learning_rate: Base learning rate of the actor/prediction optimizer.
     :param critic_learning_rate: Base learning rate of the critic optimizer.
     :param weight_decay: AdamW weight decay of both optimizers.
+    :param log_std_bound: How the actor's log-std is kept in [-5, 2]: ``"tanh"`` (smoothly, the authors' code) or
+        ``"clamp"`` (SB3's hard clamp); see :func:`bound_log_std`.
+    :param weight_init: ``"flax"`` (the authors' code: LeCun-normal weights, zero biases, their ViT's patch, CLS and
+        position initialisations; see :func:`~sb3_apple.common.torch_layers.flax_initialize`) or ``"torch"`` (torch's
+        defaults).
     """
 
     def __init__(
@@ -66,8 +87,16 @@ class ApplePolicy(BasePolicy):
         actor_learning_rate: float = 3e-4,
         critic_learning_rate: float = 3e-4,
         weight_decay: float = 1e-4,
+        log_std_bound: str = "tanh",
+        weight_init: str = "flax",
     ):
         super().__init__(observation_space, action_space, squash_output=True)
+        if log_std_bound not in LOG_STD_BOUNDS:
+            raise ValueError(f"log_std_bound must be one of {LOG_STD_BOUNDS}, got {log_std_bound!r}.")
+        if weight_init not in WEIGHT_INITS:
+            raise ValueError(f"weight_init must be one of {WEIGHT_INITS}, got {weight_init!r}.")
+        self.log_std_bound = log_std_bound
+        self.weight_init = weight_init
         self.prediction_dim = prediction_dim
         self.temporal_model = temporal_model
         self.transformer_kwargs = transformer_kwargs
@@ -91,6 +120,9 @@ class ApplePolicy(BasePolicy):
             QNetwork(state_dim, action_dim, critic_hidden_dim, critic_norm) for _ in range(n_critics)
         )
         self.action_dist = SquashedDiagGaussianDistribution(action_dim)
+        if weight_init == "flax":
+            for module in (self.backbone, self.actor_head, self.prediction_head, self.critics):
+                flax_initialize(module)
         if use_target_networks:
             self.backbone_target = copy.deepcopy(self.backbone).requires_grad_(False)
             self.critics_target = copy.deepcopy(self.critics).requires_grad_(False)
@@ -117,6 +149,8 @@ class ApplePolicy(BasePolicy):
             actor_learning_rate=self.actor_learning_rate,
             critic_learning_rate=self.critic_learning_rate,
             weight_decay=self.weight_decay,
+            log_std_bound=self.log_std_bound,
+            weight_init=self.weight_init,
         )
         return data
 
@@ -124,7 +158,7 @@ class ApplePolicy(BasePolicy):
     def sample_action(self, states: torch.Tensor, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """Tanh-Gaussian actions in [-1, 1] and their log-probabilities for states ``(..., D)``."""
         mean, log_std = self.actor_head(states).chunk(2, dim=-1)
-        log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        log_std = bound_log_std(log_std, self.log_std_bound)
         batch_shape = mean.shape[:-1]
         mean, log_std = mean.reshape(-1, mean.shape[-1]), log_std.reshape(-1, log_std.shape[-1])
         actions, log_prob = self.action_dist.log_prob_from_params(mean, log_std)

@@ -10,6 +10,8 @@ Where the paper and the authors' configuration differ, we follow the configurati
 - The critic of SAC without a vision encoder has no normalization, SAC-ViT uses BatchRenorm and CrossQ BatchNorm
   (running-average decay 0.99), as the authors' configs set them.
 - Batch sizes count whole episodes: 8 (32 for SAC without a vision encoder).
+- The learning-rate schedules advance with optimizer updates, and vision buffers hold 1.25M transitions per env, as
+  in the authors' code (docs/fidelity.md lists every such choice).
 
 Training runs on ``DEFAULT_N_ENVS`` parallel envs, as the paper's experiments do.
 """
@@ -42,7 +44,11 @@ class ApplePreset:
     critic_hidden_dim: int = 256
     policy_delay: int = 2  # critic updates per round of actor updates
     actor_steps_per_round: int = 2  # actor/prediction/temperature steps after every policy_delay-th critic update
-    vision_buffer_size: int = 3_000_000  # transitions; without vision, the buffer holds the whole run
+    # The authors' vision runs keep 1.25M transitions per env stream (4 streams); without vision, the whole run.
+    vision_buffer_size_per_env: int = 1_250_000
+    # What the learning-rate schedule's progress counts: "updates" (optimizer updates over those of the whole run, the
+    # authors' code) or "env_steps" (env steps over the schedule horizon).
+    lr_schedule_unit: str = "updates"
 
     def override(self, **overrides: Any) -> ApplePreset:
         known = {field.name for field in fields(self)}

@@ -1,7 +1,8 @@
 """Schedules over training progress: the update-to-data (UTD) ratio and the learning rates.
 
-All schedules take ``progress = num_timesteps / schedule_horizon`` in [0, 1] (clipped), so that a run that is stopped
-early or resumed follows the same schedule as the full run.
+All schedules take a progress in [0, 1] (clipped): ``num_timesteps / schedule_horizon`` for the UTD ratio, and for the
+learning rates either that or the share of the run's optimizer updates made so far (the authors' choice, see
+:func:`cumulative_updates`), so that a run that is stopped early or resumed follows the same schedule as the full run.
 """
 
 from __future__ import annotations
@@ -14,6 +15,18 @@ def linear_ramp(initial: float, final: float, ramp_fraction: float, progress: fl
     if ramp_fraction <= 0:
         return final
     return initial + (final - initial) * min(1.0, max(0.0, progress) / ramp_fraction)
+
+
+def cumulative_updates(initial: float, final: float, ramp_fraction: float, progress: float, horizon: float) -> float:
+    """Updates made by ``progress * horizon`` env steps under :func:`linear_ramp`'s UTD schedule (its integral).
+
+    The authors' code sizes its learning-rate schedules with this count at progress 1 and advances them with every
+    optimizer update.
+    """
+    progress = min(1.0, max(0.0, progress))
+    ramp = min(progress, ramp_fraction) if ramp_fraction > 0 else 0.0
+    slope = (final - initial) / ramp_fraction if ramp_fraction > 0 else 0.0
+    return horizon * ((initial + 0.5 * slope * ramp) * ramp + final * (progress - ramp))
 
 
 def learning_rate_factor(schedule: str, progress: float, warmup_fraction: float = 0.0) -> float:

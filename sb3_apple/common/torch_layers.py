@@ -17,6 +17,11 @@ from sb3_contrib.common.torch_layers import BatchRenorm1d
 from torch import nn
 
 CRITIC_NORMS = ("batch_norm", "batch_renorm", "none")
+WEIGHT_INITS = ("flax", "torch")
+# JAX's variance-scaling "truncated_normal" cuts a standard normal at +-2 and divides by this, its standard deviation,
+# so that the kept samples have the requested variance.
+_TRUNCATED_NORMAL_STD = 0.87962566103423978
+VIT_INITIALIZER_RANGE = 0.02  # the authors' ViT (as Hugging Face's): patch, CLS and position scale
 VIT_MIN_PIXELS = 101  # as the authors' code: smaller images (5x5 glimpses) are flattened instead
 
 
@@ -86,6 +91,35 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout_p: floa
     if causal:
         scores = scores.masked_fill(_future_mask(q.shape[-2], q.device), float("-inf"))
     return dropout(scores.softmax(dim=-1), dropout_p, training=True) @ v
+
+
+def variance_scaling_(tensor: torch.Tensor, scale: float, fan_in: int) -> torch.Tensor:
+    """JAX's ``variance_scaling(scale, "fan_in", "truncated_normal")`` in place: a normal cut at two standard
+    deviations, with variance ``scale / fan_in`` after the cut."""
+    std = math.sqrt(scale / fan_in) / _TRUNCATED_NORMAL_STD
+    with torch.no_grad():
+        return nn.init.trunc_normal_(tensor, 0.0, std, -2.0 * std, 2.0 * std)
+
+
+def flax_initialize(module: nn.Module) -> nn.Module:
+    """Re-initialize ``module`` as the authors' Flax code does: every linear layer (and the ViT's patch projection)
+    LeCun-normal (``variance_scaling(1, fan_in, truncated_normal)``) with zero biases, and the ViT's patch, CLS and
+    position parameters as in their ``vision_transformer.py`` (scale ``0.02^2`` over their fan-in, where a ``(1, T,
+    D)`` parameter has fan-in ``T``). Norm layers keep torch's ones/zeros, which are Flax's too; LSTMs keep torch's
+    initialisation (see docs/fidelity.md)."""
+    for layer in module.modules():
+        if isinstance(layer, (nn.Linear, nn.Conv2d)):
+            variance_scaling_(layer.weight, 1.0, math.prod(layer.weight.shape[1:]))
+            if layer.bias is not None:
+                nn.init.zeros_(layer.bias)
+    # The ViT's own initialisations replace the generic one of its patch projection.
+    for vit in (layer for layer in module.modules() if isinstance(layer, ViTEncoder)):
+        patch = vit.patchify
+        variance_scaling_(patch.weight, VIT_INITIALIZER_RANGE**2, math.prod(patch.weight.shape[1:]))
+        nn.init.zeros_(patch.bias)
+        variance_scaling_(vit.cls_token, VIT_INITIALIZER_RANGE**2, vit.cls_token.shape[-2])
+        variance_scaling_(vit.position_embedding, VIT_INITIALIZER_RANGE**2, vit.position_embedding.shape[-2])
+    return module
 
 
 def uses_vision_encoder(space: gym.Space, patch_size: int = 8) -> bool:

@@ -38,6 +38,7 @@ class AppleCrossQ(AppleAlgorithm, CrossQ):
         next_states: torch.Tensor,
         next_actions: torch.Tensor,
         batch: EpisodeBatch,
+        valid: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         # One joint pass over [current; next]: the BatchNorm layers see both halves in the same batch statistics.
         joint = self.policy.q_values(torch.cat([states, next_states.detach()]), torch.cat([actions, next_actions]))

@@ -1,4 +1,4 @@
-"""APPLE-GRID: the APPLE-SAC configuration with a fixed grid-search motion."""
+"""APPLE-GRID: the APPLE-CrossQ configuration with a fixed grid-search motion."""
 
 from __future__ import annotations
 
@@ -8,17 +8,17 @@ import numpy as np
 
 from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
 from sb3_apple.common.grid import grid_actions, position_key
-from sb3_apple.sac.apple_sac import AppleSAC
+from sb3_apple.crossq.apple_crossq import AppleCrossQ
 
 
-class AppleGrid(AppleSAC):
+class AppleGrid(AppleCrossQ):
     __doc__ = (
         """APPLE-GRID (``grid_policy`` in the paper's data; the CircleSquare baselines figure).
 
     The sensor follows a fixed serpentine: from its start to the closest corner, then vertical sweeps column by column
     towards the opposite side, as many columns as the episode's path length allows (step size times step limit). The
-    motion depends on the start position only, never on what is sensed; the backbone and the prediction head train
-    as in AppleSAC, the actor does not. It works for any env with a 2D relative-motion action and a position
+    motion depends on the start position only, never on what is sensed. As APPLE-RND (the authors' ``grid_policy``
+    builds on ``random_act``), only the prediction loss trains the backbone and the prediction head. It works for any env with a 2D relative-motion action and a position
     observation (a ``*pos*`` Box, normalized to [-1, 1]).
 
     :param grid_step_length: How far (in the position observation's units) a unit action moves the sensor in one step;
@@ -28,6 +28,7 @@ class AppleGrid(AppleSAC):
     )
 
     trains_actor = False
+    trains_critic = False
 
     def __init__(self, env: Any, grid_step_length: float | None = None, **kwargs: Any):
         self.grid_step_length = grid_step_length

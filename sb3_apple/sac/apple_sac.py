@@ -47,11 +47,13 @@ class AppleSAC(AppleAlgorithm, SAC):
         next_states: torch.Tensor,
         next_actions: torch.Tensor,
         batch: EpisodeBatch,
+        valid: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         q_now = self.policy.q_values(states, actions)
         with torch.no_grad():
             target_states = self.policy.backbone_target(batch.observations)[:, 1:]
-            q_next = self.policy.q_values(target_states.reshape(-1, target_states.shape[-1]), next_actions, target=True)
+            target_states = target_states.reshape(-1, target_states.shape[-1])[valid]
+            q_next = self.policy.q_values(target_states, next_actions, target=True)
         return q_now, q_next
 
     def _after_critic_step(self) -> None:
