@@ -51,19 +51,22 @@ class LossFn(ABC):
 
 
 class CrossEntropyLoss(LossFn):
-    """Cross-entropy of class logits against an integer label, divided by ``ln K`` so that a uniform prediction costs 1.
+    """Cross-entropy of class logits against an integer label, by default divided by ``ln K`` so that a uniform
+    prediction costs 1 (ap_gym 0.5.0's normalized loss); ``normalize=False`` gives the plain cross-entropy that
+    tactile-mnist's envs use.
 
     Metrics: ``accuracy`` (1 when the probability of the true class exceeds ``1/K``, as the paper counts a step as
     correct) and ``correct_label_prob`` (the probability of the true class).
 
     :param num_classes: Number of classes ``K`` (at least 2).
+    :param normalize: Divide by ``ln K``.
     """
 
-    def __init__(self, num_classes: int):
+    def __init__(self, num_classes: int, normalize: bool = True):
         if num_classes < 2:
             raise ValueError(f"CrossEntropyLoss needs at least 2 classes, got num_classes={num_classes}.")
         self.num_classes = num_classes
-        self.scale = 1.0 / math.log(num_classes)
+        self.scale = 1.0 / math.log(num_classes) if normalize else 1.0
 
     def _true_class_log_prob_numpy(self, prediction: np.ndarray, target: np.ndarray) -> np.ndarray:
         log_probs = log_softmax_numpy(prediction)

@@ -19,12 +19,12 @@ ENV_IDS = ["TactileMNIST-v0", "TactileMNISTVolume-v0", "Toolbox-v0"]
 
 
 def raster_action(t: int, leg: int = 4) -> np.ndarray:
-    """Move ``leg`` steps along x, one step up, ``leg`` steps back, one up, and so on."""
+    """Move ``leg`` steps along x, one step up, ``leg`` steps back, one up, and so on (z, the third component, 0)."""
     period = 2 * (leg + 1)
     phase = t % period
     if phase == leg or phase == period - 1:
-        return np.array([0.0, 1.0], np.float32)
-    return np.array([1.0 if phase < leg else -1.0, 0.0], np.float32)
+        return np.array([0.0, 1.0, 0.0], np.float32)
+    return np.array([1.0 if phase < leg else -1.0, 0.0, 0.0], np.float32)
 
 
 def episode_frames(env_id: str, seed: int, snapshots: list[int]) -> list[np.ndarray]:

@@ -29,7 +29,7 @@ TACTILE_IDS = ["TactileMNIST-v0", "TactileMNIST-test-v0", "TactileMNISTVolume-v0
 
 def zero_action(env, num_envs: int = 1) -> dict:
     return {
-        "action": np.zeros((num_envs, 2), np.float32),
+        "action": np.zeros((num_envs, *env.single_action_space["action"].shape), np.float32),
         "prediction": np.zeros((num_envs, *env.single_prediction_space.shape), np.float32),
     }
 
@@ -260,27 +260,49 @@ def test_mesh_folder_loader_feeds_the_same_pipeline(tmp_path):
 
 
 # -------------------------------------------------------------------------------------------------------------- envs
-def test_observations_are_in_range_and_the_sensor_moves_as_specified():
-    env = TactileMNISTVectorEnv(3, max_objects=30)
+@pytest.mark.parametrize("action_mode", ["ball3d", "box2d"])
+def test_observations_are_in_range_and_the_sensor_moves_as_specified(action_mode):
+    env = TactileMNISTVectorEnv(3, max_objects=30, action_mode=action_mode)
     observation, _ = env.reset(seed=1)
     start = env.sensor_xy.copy()
     action = zero_action(env, 3)
-    action["action"][:] = [[1.0, 0.0], [0.0, -1.0], [0.5, 0.5]]
+    if action_mode == "ball3d":
+        # tactile-mnist: projected into the unit ball, 1.5 cm in total; z takes its share of the length and nothing else
+        action["action"][:] = [[1.0, 0.0, 0.0], [0.0, -1.0, 1.0], [0.5, 0.5, 0.0]]
+        planar = np.array([[1.0, 0.0], [0.0, -1.0 / np.sqrt(2)], [0.5, 0.5]])
+        penalty = 1e-3 * np.array([1.0, 2.0, 0.5]) / 3  # 1e-3 * mean(a^2), before the projection
+    else:
+        action["action"][:] = [[1.0, 0.0], [0.0, -1.0], [0.5, 0.5]]
+        planar = action["action"]
+        penalty = 1e-3 * np.array([1.0, 1.0, 0.5])  # the paper's 1e-3 * ||a||^2
     observation, reward, *_ = env.step(action)
-    expected = np.clip(start + 0.015 * action["action"], -env.sensor_limit, env.sensor_limit)
-    np.testing.assert_allclose(env.sensor_xy, expected)
-    # Env 0 moved a full step along x and env 1 along y: in sensor_pos units, at least max_step_length (what sizes
-    # APPLE-GRID's path), unless the plate's edge stopped it.
-    for env_index, axis in ((0, 0), (1, 1)):
-        moved = abs(observation["sensor_pos"][env_index, axis] - start[env_index, axis] / env.sensor_limit[axis])
-        at_edge = abs(expected[env_index, axis]) == env.sensor_limit[axis]
-        assert at_edge or moved >= env.max_step_length - 1e-6
-    np.testing.assert_allclose(reward + 1.0, -1e-3 * np.array([1.0, 1.0, 0.5]), atol=1e-9)  # loss of a blind guess: 1
+    expected = np.clip(start + 0.015 * planar, -env.sensor_limit, env.sensor_limit)
+    np.testing.assert_allclose(env.sensor_xy, expected, atol=1e-7)  # float32 actions
+    # Env 0 moved a full step along x: in sensor_pos units, at least max_step_length (what sizes APPLE-GRID's path),
+    # unless the plate's edge stopped it.
+    moved = abs(observation["sensor_pos"][0, 0] - start[0, 0] / env.sensor_limit[0])
+    assert abs(expected[0, 0]) == env.sensor_limit[0] or moved >= env.max_step_length - 1e-6
+    np.testing.assert_allclose(reward + np.log(10), -penalty, atol=1e-6)  # plain cross-entropy of a blind guess
     for _ in range(40):
-        observation, *_ = env.step({**action, "action": np.random.default_rng(0).uniform(-1, 1, (3, 2)).astype(np.float32)})
+        random_action = np.random.default_rng(0).uniform(-1, 1, action["action"].shape).astype(np.float32)
+        observation, *_ = env.step({**action, "action": random_action})
         assert env.single_observation_space["sensor_img"].dtype == np.uint8
         for key, space in env.single_observation_space.items():
             assert all(space.contains(np.asarray(value)) for value in observation[key]), key
+
+
+def test_tactile_defaults_follow_tactile_mnist():
+    """docs/fidelity.md rows 1-3: 3-D actions, plain cross-entropy, TactileMNISTVolume's 32 steps."""
+    for env_id, steps in (("TactileMNIST-v0", 16), ("TactileMNISTVolume-v0", 32), ("Toolbox-v0", 64)):
+        env = gym.make_vec(env_id, num_envs=1, max_objects=20) if "Toolbox" not in env_id else gym.make_vec(env_id, 1)
+        assert env.single_action_space["action"].shape == (3,), env_id
+        assert env.unwrapped.step_limit == steps, env_id
+    env = TactileMNISTVectorEnv(1, max_objects=10)
+    np.testing.assert_allclose(env.loss_fn.numpy(np.zeros((1, 10)), np.array([3])), np.log(10), rtol=1e-6)
+    normalized = TactileMNISTVectorEnv(1, max_objects=10, normalize_loss=True)
+    np.testing.assert_allclose(normalized.loss_fn.numpy(np.zeros((1, 10)), np.array([3])), 1.0, rtol=1e-6)
+    with pytest.raises(ValueError, match="action_mode"):
+        TactileMNISTVectorEnv(1, max_objects=10, action_mode="3d")
 
 
 def test_object_shifts_with_every_touch():
@@ -298,7 +320,7 @@ def test_nan_action_raises():
     env = gym.make("TactileMNIST-test-v0")
     env.reset(seed=0)
     with pytest.raises(ValueError, match="action"):
-        env.step({"action": np.array([np.nan, 0.0], np.float32), "prediction": np.zeros(10, np.float32)})
+        env.step({"action": np.array([np.nan, 0.0, 0.0], np.float32), "prediction": np.zeros(10, np.float32)})
 
 
 def grid_touch_features(env: TactileMNISTVectorEnv, grid: np.ndarray) -> np.ndarray:

@@ -31,6 +31,7 @@ SENSOR_PADDING = np.array([0.003 + 0.016 + 0.0025, 0.003 + 0.014 + 0.0025])
 SENSOR_MAX_Z = 0.02  # the sensor height that sensor_pos normalizes over [0, 0.02] m
 PLACEMENT_MARGIN = 0.01  # objects keep 1 cm from the plate's edge when placed
 RENDER_SIZE = 256
+ACTION_MODES = ("ball3d", "box2d")
 
 
 def make_sensor(sensor: str, image_size: int | tuple[int, int]) -> Any:
@@ -49,8 +50,12 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
     """Find and explore an object on a plate by touch alone, with a GelSight Mini that presses 2.125 mm into its gel.
 
     ## Action Space
-    ``Dict(action=Box(-1, 1, (2,)), prediction=...)``: the sensor's move, ``max_step`` metres per unit on each axis
-    (1.5 cm), clipped to the reachable part of the plate; the prediction is the task's.
+    ``Dict(action=Box(-1, 1, (3,)), prediction=...)`` (``action_mode="ball3d"``, tactile-mnist's): the sensor's target
+    ``(x, y, z)`` relative to where it is, projected into the unit ball and scaled by ``max_step`` (1.5 cm in total).
+    The sensor always presses onto the object from above, so z changes nothing about where it lands; it only uses
+    up part of the step's length, as in tactile-mnist. ``action_mode="box2d"`` (the paper's text): ``Box(-1, 1, (2,))``,
+    ``max_step`` per axis. Either way the move is clipped to the reachable part of the plate; the prediction is the
+    task's.
 
     ## Observation Space
     ``Dict(sensor_img=Box(0, 255, (32, 32, 3), uint8), sensor_pos=Box(-1, 1, (3,)), time_step=Box(-1, 1, ()))``:
@@ -59,7 +64,8 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
     ``2 t / T - 1``.
 
     ## Rewards
-    ``-1e-3 * ||action||^2`` minus the task's prediction loss.
+    ``-1e-3 * mean(action^2)`` over the action's components (``"box2d"``: ``-1e-3 * ||action||^2``, the paper's
+    text) minus the task's prediction loss.
 
     ## Starting State
     A uniformly random object of the split, turned by a uniform yaw in ``[-initial_yaw, initial_yaw]`` and placed
@@ -76,7 +82,9 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
     :param loss_fn: The task's loss.
     :param plate_size: ``(x, y)`` size of the plate in metres.
     :param step_limit: Episode length ``T``.
-    :param max_step: Largest sensor move per step and axis, in metres.
+    :param max_step: Largest sensor move per step, in metres (``"ball3d"``: its length; ``"box2d"``: per axis).
+    :param action_mode: ``"ball3d"`` (tactile-mnist's code, the default) or ``"box2d"`` (the paper's text); see the
+        action space and rewards above.
     :param sensor: ``"gelsight"`` (RGB uint8), ``"depth"`` (indentation map) or ``"taxim"`` (the ``taxim`` package).
     :param image_size: Side of the square tactile image in pixels (32 as in the paper; 64 for more detail).
     :param initial_yaw: Half-range of the object's initial yaw, in radians.
@@ -97,6 +105,7 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
         plate_size: tuple[float, float] = (0.12, 0.12),
         step_limit: int = 16,
         max_step: float = 0.015,
+        action_mode: str = "ball3d",
         sensor: str = "gelsight",
         image_size: int = 32,
         initial_yaw: float = np.pi / 8,
@@ -106,6 +115,9 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
     ):
         if step_limit < 1:
             raise ValueError(f"step_limit must be at least 1, got {step_limit}.")
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}.")
+        self.action_mode = action_mode
         self.sensor = make_sensor(sensor, image_size)
         image_high = 255 if self.sensor.observation_dtype == np.uint8 else 1.0
         observation_space = gym.spaces.Dict(
@@ -118,7 +130,7 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
         super().__init__(
             num_envs,
             observation_space,
-            gym.spaces.Box(-1.0, 1.0, (2,), np.float32),
+            gym.spaces.Box(-1.0, 1.0, (3 if action_mode == "ball3d" else 2,), np.float32),
             prediction_space,
             prediction_target_space,
             loss_fn,
@@ -196,7 +208,14 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
         if len(env_ids) and self.render_mode is not None:
             # Only the picture uses the prediction's quality: without rendering, step() scores the prediction once.
             self._record_prediction(prediction, env_ids)
-        moved = np.clip(self.sensor_xy + self.max_step * inner_action, -self.sensor_limit, self.sensor_limit)
+        if self.action_mode == "ball3d":
+            length = np.linalg.norm(inner_action, axis=-1, keepdims=True)
+            step = inner_action[:, :2] / np.maximum(length, 1.0)  # into the unit ball; z is dropped after that
+            base_reward = -ACTION_PENALTY * np.mean(inner_action**2, axis=-1)
+        else:
+            step = inner_action
+            base_reward = -ACTION_PENALTY * np.sum(inner_action**2, axis=-1)
+        moved = np.clip(self.sensor_xy + self.max_step * step, -self.sensor_limit, self.sensor_limit)
         for i in env_ids:
             rng = self.env_rngs[i]
             x, y, yaw = self.object_poses[i]
@@ -209,7 +228,6 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
             self.time_steps[i] += 1
             self._touch(i)
             self._trail_xy[i, self.time_steps[i]] = self.sensor_xy[i]
-        base_reward = -ACTION_PENALTY * np.sum(inner_action**2, axis=-1)
         terminated = active & (self.time_steps >= self.step_limit)
         return base_reward, terminated, np.zeros(self.num_envs, dtype=bool)
 
@@ -325,14 +343,16 @@ class TactileMNISTVectorEnv(TactilePerceptionVectorEnv):
     instead and ``mesh_dir`` a folder of meshes with one subfolder per class.
 
     ## Action Space
-    ``Dict(action=Box(-1, 1, (2,)), prediction=Box(-inf, inf, (10,)))``: the sensor's move (up to 1.5 cm per axis)
-    and the logits of the 10 digits (of the folder's classes with ``mesh_dir``).
+    ``Dict(action=Box(-1, 1, (3,)), prediction=Box(-inf, inf, (10,)))``: the sensor's move (up to 1.5 cm; see
+    :class:`TactilePerceptionVectorEnv` for ``action_mode``) and the logits of the 10 digits (of the folder's classes
+    with ``mesh_dir``).
 
     ## Observation Space
     ``Dict(sensor_img=Box(0, 255, (32, 32, 3), uint8), sensor_pos=Box(-1, 1, (3,)), time_step=Box(-1, 1, ()))``.
 
     ## Rewards
-    ``-1e-3 * ||action||^2`` minus the cross-entropy of the logits normalized by ``ln 10``.
+    ``-1e-3 * mean(action^2)`` minus the cross-entropy of the logits, plain as in tactile-mnist (``normalize_loss=True``
+    divides it by ``ln 10``, so that a uniform guess costs 1).
 
     ## Starting State
     A uniformly random digit of the split, placed at random on the plate; the sensor at a random position.
@@ -342,6 +362,7 @@ class TactileMNISTVectorEnv(TactilePerceptionVectorEnv):
 
     :param num_envs: Number of batched sub-envs.
     :param split: ``"train"`` or ``"test"`` (held-out digits).
+    :param normalize_loss: Divide the cross-entropy by ``ln K``.
     :param mnist_dir: Folder with MNIST's IDX files (``train-images-idx3-ubyte`` and the rest, gzipped or not).
     :param mesh_dir: Folder of meshes, ``<mesh_dir>/<class>/<name>.stl`` (OBJ, PLY, ...), in millimetres.
     :param max_objects: Use only the first ``max_objects`` digits of the split (quicker first build).
@@ -358,6 +379,7 @@ class TactileMNISTVectorEnv(TactilePerceptionVectorEnv):
         max_objects: int | None = None,
         style: obj.DigitStyle = obj.DigitStyle(),
         step_limit: int = 16,
+        normalize_loss: bool = False,
         render_mode: str | None = None,
         **kwargs: Any,
     ):
@@ -369,7 +391,7 @@ class TactileMNISTVectorEnv(TactilePerceptionVectorEnv):
             objects,
             gym.spaces.Box(-np.inf, np.inf, (num_classes,), np.float32),
             gym.spaces.Discrete(num_classes),
-            CrossEntropyLoss(num_classes),
+            CrossEntropyLoss(num_classes, normalize=normalize_loss),
             step_limit=step_limit,
             render_mode=render_mode,
             **kwargs,
@@ -397,26 +419,27 @@ VOLUME_STYLE = obj.DigitStyle(size=(0.06, 0.10), stroke_width=(0.008, 0.012), he
 
 
 class TactileMNISTVolumeVectorEnv(TactilePerceptionVectorEnv):
-    """TactileMNISTVolume: estimate the volume of a 3D digit on a 12x12 cm plate by touch, in 16 steps.
+    """TactileMNISTVolume: estimate the volume of a 3D digit on a 12x12 cm plate by touch, in 32 steps.
 
     The digits vary in size (6 to 10 cm) and extrusion height (2 to 6 mm), so their volumes spread over several cm^3.
     The target is the digit's mesh volume (trimesh), z-scored with the mean and standard deviation of the training
     digits; the ``error`` metric is the absolute volume error in cm^3.
 
     ## Action Space
-    ``Dict(action=Box(-1, 1, (2,)), prediction=Box(-inf, inf, (1,)))``: the sensor's move and the z-scored volume.
+    ``Dict(action=Box(-1, 1, (3,)), prediction=Box(-inf, inf, (1,)))``: the sensor's move (as TactileMNIST's) and the
+    z-scored volume.
 
     ## Observation Space
     ``Dict(sensor_img=Box(0, 255, (32, 32, 3), uint8), sensor_pos=Box(-1, 1, (3,)), time_step=Box(-1, 1, ()))``.
 
     ## Rewards
-    ``-1e-3 * ||action||^2`` minus the squared error of the z-scored volume.
+    ``-1e-3 * mean(action^2)`` minus the squared error of the z-scored volume.
 
     ## Starting State
     A uniformly random digit of the split at a uniformly random yaw and position; the sensor at a random position.
 
     ## Episode End
-    Terminates after 16 steps.
+    Terminates after 32 steps (tactile-mnist's registration; the paper's text does not give the length).
 
     :param num_envs: Number of batched sub-envs.
     :param split: ``"train"`` or ``"test"``.
@@ -433,7 +456,7 @@ class TactileMNISTVolumeVectorEnv(TactilePerceptionVectorEnv):
         mnist_dir: str | os.PathLike | None = None,
         max_objects: int | None = None,
         style: obj.DigitStyle = VOLUME_STYLE,
-        step_limit: int = 16,
+        step_limit: int = 32,
         initial_yaw: float = np.pi,
         render_mode: str | None = None,
         **kwargs: Any,
@@ -489,14 +512,14 @@ class ToolboxVectorEnv(TactilePerceptionVectorEnv):
     """Toolbox: find a 24 cm wrench on a 30x30 cm plate by touch and estimate its pose, in 64 steps.
 
     ## Action Space
-    ``Dict(action=Box(-1, 1, (2,)), prediction=Box(-inf, inf, (4,)))``: the sensor's move and the pose estimate
+    ``Dict(action=Box(-1, 1, (3,)), prediction=Box(-inf, inf, (4,)))``: the sensor's move (as TactileMNIST's) and the pose estimate
     ``(x / 0.15, y / 0.15, cos yaw, sin yaw)`` of the wrench (the centre of its footprint, on the handle).
 
     ## Observation Space
     ``Dict(sensor_img=Box(0, 255, (32, 32, 3), uint8), sensor_pos=Box(-1, 1, (3,)), time_step=Box(-1, 1, ()))``.
 
     ## Rewards
-    ``-1e-3 * ||action||^2`` minus the mean squared error of the pose encoding. Metrics: ``linear_error`` (cm) and
+    ``-1e-3 * mean(action^2)`` minus the mean squared error of the pose encoding. Metrics: ``linear_error`` (cm) and
     ``angular_error`` (degrees).
 
     ## Starting State

@@ -19,7 +19,7 @@ class AppleGrid(AppleCrossQ):
     towards the opposite side, as many columns as the episode's path length allows (step size times step limit). The
     motion depends on the start position only, never on what is sensed. As APPLE-RND (the authors' ``grid_policy``
     builds on ``random_act``), only the prediction loss trains the backbone and the prediction head. It works for any env with a 2D relative-motion action and a position
-    observation (a ``*pos*`` Box, normalized to [-1, 1]).
+    observation (a ``*pos*`` Box, normalized to [-1, 1]); further action components are held at 0.
 
     :param grid_step_length: How far (in the position observation's units) a unit action moves the sensor in one step;
         read from the env's ``max_step_length`` when not given.
@@ -53,4 +53,8 @@ class AppleGrid(AppleCrossQ):
         positions = history[self.grid_position_key]
         rows = np.arange(len(steps))
         start, current = positions[:, 0, :2], positions[rows, steps, :2]
-        return grid_actions(start, current, steps, self.grid_step_length, self.max_episode_steps)
+        planar = grid_actions(start, current, steps, self.grid_step_length, self.max_episode_steps)
+        # Further action components (the tactile envs' z) stay 0, so that the whole step goes into the plane.
+        actions = np.zeros_like(policy_actions)
+        actions[:, :2] = planar
+        return actions
