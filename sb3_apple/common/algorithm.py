@@ -7,6 +7,7 @@ included, is here once.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections import deque
@@ -83,7 +84,7 @@ class AppleAlgorithm:
         policy: Any = None,  # given by SB3's load(); the policy class is fixed
         **preset_overrides: Any,
     ):
-        vec_env, preset = self._resolve(env, n_envs, env_kwargs, preset_overrides)
+        vec_env, preset = self._resolve(env, n_envs, env_kwargs, backbone, preset_overrides)
         self._init_apple_state(preset, backbone, schedule_horizon, transformer_kwargs, vit_kwargs)
         self.buffer_size_override = buffer_size
         self.count_reset_steps = count_reset_steps
@@ -119,13 +120,15 @@ class AppleAlgorithm:
         env: Any,
         n_envs: int | None,
         env_kwargs: dict[str, Any] | None,
+        temporal_model: str,
         preset_overrides: dict[str, Any],
     ) -> tuple[ActivePerceptionVecEnv | None, ApplePreset]:
-        """Adapt the env and pick the preset by its observations (overridden by keyword)."""
+        """Adapt the env and pick the preset by its observations and the backbone (overridden by keyword)."""
         if env is None:  # loading: the preset travels in the saved data
             return None, get_preset(self.algorithm_name, False).override(**preset_overrides)
         vec_env = make_active_perception_vec_env(env, n_envs or DEFAULT_N_ENVS, env_kwargs)
-        preset = get_preset(self.algorithm_name, observation_has_vision(vec_env.observation_space))
+        has_vision = observation_has_vision(vec_env.observation_space)
+        preset = get_preset(self.algorithm_name, has_vision, temporal_model)
         return vec_env, preset.override(**preset_overrides)
 
     def _init_apple_state(
@@ -165,6 +168,10 @@ class AppleAlgorithm:
             "vit_kwargs": self.vit_kwargs,
             "critic_hidden_dim": self.preset.critic_hidden_dim,
             "critic_norm": self.preset.critic_norm,
+            "critic_input_norm": self.preset.critic_input_norm,
+            "critic_skip_connection": self.preset.critic_skip_connection,
+            "lstm_kwargs": {"hidden_dim": self.preset.lstm_hidden_dim},
+            "embedding_dims": self.preset.lstm_embedding_dims if self.temporal_model == "lstm" else (),
             "use_target_networks": self.use_target_networks,
             "actor_learning_rate": self.preset.actor_learning_rate,
             "critic_learning_rate": self.preset.critic_learning_rate,
@@ -423,23 +430,17 @@ class AppleAlgorithm:
                 prediction_loss = masked_mean(step_losses, mask)
                 self._record("prediction_loss", prediction_loss)
             if not self.trains_actor:  # fixed control: only the predictor (and the backbone) learn here
-                policy.actor_optimizer.zero_grad(set_to_none=True)
-                prediction_loss.backward()
-                policy.actor_optimizer.step()
+                self._step(policy.actor_optimizer, prediction_loss)
                 continue
             actions, log_prob = policy.sample_action(states)
             with policy.frozen_critics():
                 q_actor = policy.q_values(flat(states.detach()), flat(actions)).min(dim=0).values.reshape(mask.shape)
             actor_loss = masked_mean(alpha * log_prob - q_actor, mask)
             self._record("actor_loss", actor_loss)
-            policy.actor_optimizer.zero_grad(set_to_none=True)
-            (actor_loss + prediction_loss).backward()
-            policy.actor_optimizer.step()
+            self._step(policy.actor_optimizer, actor_loss + prediction_loss)
 
             entropy_coef_loss = -masked_mean(self.log_ent_coef * (log_prob.detach() + self.target_entropy), mask)
-            self.ent_coef_optimizer.zero_grad(set_to_none=True)
-            entropy_coef_loss.backward()
-            self.ent_coef_optimizer.step()
+            self._step(self.ent_coef_optimizer, entropy_coef_loss)
             alpha = self.log_ent_coef.exp().detach()
             self._record("ent_coef_loss", entropy_coef_loss)
 
@@ -475,10 +476,18 @@ class AppleAlgorithm:
         critic_loss = sum(((q - target_q) ** 2).mean() for q in q_now)
         self._record("critic_loss", critic_loss)
         self._record("reward_recomputed", masked_mean(rewards, mask))
-        policy.critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        policy.critic_optimizer.step()
+        self._step(policy.critic_optimizer, critic_loss)
         self._after_critic_step()
+
+    def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+        """Backpropagate ``loss`` and step ``optimizer``, clipping its gradients' global norm (``max_grad_norm``,
+        per optimizer, as optax's ``clip_by_global_norm`` in the authors' code)."""
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if math.isfinite(self.preset.max_grad_norm):
+            parameters = [p for group in optimizer.param_groups for p in group["params"]]
+            torch.nn.utils.clip_grad_norm_(parameters, self.preset.max_grad_norm)
+        optimizer.step()
 
     def _record(self, name: str, value: torch.Tensor) -> None:
         # Kept on the device: one host sync per train() call, not one per update. On the CPU a check costs nothing,

@@ -58,7 +58,11 @@ class ApplePolicy(BasePolicy):
     :param transformer_kwargs: Arguments of the causal transformer.
     :param vit_kwargs: Arguments of the ViT encoder.
     :param critic_hidden_dim: Width of the Q-networks.
-    :param critic_norm: ``"batch_renorm"`` or ``"none"``.
+    :param critic_norm: Norm of the critics' hidden layers (see :class:`QNetwork`).
+    :param critic_input_norm: Norm of the critics' inputs (``None``: ``critic_norm``).
+    :param critic_skip_connection: The critics' residual connection.
+    :param lstm_kwargs: Arguments of the LSTM (``temporal_model="lstm"``).
+    :param embedding_dims: Widths of a ReLU MLP between the per-step encoder and the temporal model.
     :param n_critics: Number of Q-networks.
     :param use_target_networks: Keep Polyak-averaged copies of the backbone and the Q-networks (SAC).
     :param actor_learning_rate: Base learning rate of the actor/prediction optimizer.
@@ -82,6 +86,10 @@ class ApplePolicy(BasePolicy):
         vit_kwargs: dict[str, Any] | None = None,
         critic_hidden_dim: int = 256,
         critic_norm: str = "batch_renorm",
+        critic_input_norm: str | None = None,
+        critic_skip_connection: bool = True,
+        lstm_kwargs: dict[str, Any] | None = None,
+        embedding_dims: tuple[int, ...] = (),
         n_critics: int = 2,
         use_target_networks: bool = False,
         actor_learning_rate: float = 3e-4,
@@ -103,6 +111,10 @@ class ApplePolicy(BasePolicy):
         self.vit_kwargs = vit_kwargs
         self.critic_hidden_dim = critic_hidden_dim
         self.critic_norm = critic_norm
+        self.critic_input_norm = critic_input_norm
+        self.critic_skip_connection = critic_skip_connection
+        self.lstm_kwargs = lstm_kwargs
+        self.embedding_dims = tuple(embedding_dims)
         self.n_critics = n_critics
         self.use_target_networks = use_target_networks
         self.actor_learning_rate = actor_learning_rate
@@ -111,13 +123,26 @@ class ApplePolicy(BasePolicy):
         action_dim = int(np.prod(action_space.shape))
 
         self.backbone = Backbone(
-            observation_space, temporal_model, transformer_kwargs=transformer_kwargs, vit_kwargs=vit_kwargs
+            observation_space,
+            temporal_model,
+            transformer_kwargs=transformer_kwargs,
+            lstm_kwargs=lstm_kwargs,
+            vit_kwargs=vit_kwargs,
+            embedding_dims=self.embedding_dims,
         )
         state_dim = self.backbone.output_dim
         self.actor_head = nn.Linear(state_dim, 2 * action_dim)
         self.prediction_head = nn.Linear(state_dim, prediction_dim)
         self.critics = nn.ModuleList(
-            QNetwork(state_dim, action_dim, critic_hidden_dim, critic_norm) for _ in range(n_critics)
+            QNetwork(
+                state_dim,
+                action_dim,
+                critic_hidden_dim,
+                critic_norm,
+                input_norm=critic_input_norm,
+                skip_connection=critic_skip_connection,
+            )
+            for _ in range(n_critics)
         )
         self.action_dist = SquashedDiagGaussianDistribution(action_dim)
         if weight_init == "flax":
@@ -144,6 +169,10 @@ class ApplePolicy(BasePolicy):
             vit_kwargs=self.vit_kwargs,
             critic_hidden_dim=self.critic_hidden_dim,
             critic_norm=self.critic_norm,
+            critic_input_norm=self.critic_input_norm,
+            critic_skip_connection=self.critic_skip_connection,
+            lstm_kwargs=self.lstm_kwargs,
+            embedding_dims=self.embedding_dims,
             n_critics=self.n_critics,
             use_target_networks=self.use_target_networks,
             actor_learning_rate=self.actor_learning_rate,

@@ -16,7 +16,7 @@ import torch
 from sb3_contrib.common.torch_layers import BatchRenorm1d
 from torch import nn
 
-CRITIC_NORMS = ("batch_norm", "batch_renorm", "none")
+CRITIC_NORMS = ("batch_norm", "batch_renorm", "layer_norm", "none")
 WEIGHT_INITS = ("flax", "torch")
 # JAX's variance-scaling "truncated_normal" cuts a standard normal at +-2 and divides by this, its standard deviation,
 # so that the kept samples have the requested variance.
@@ -359,14 +359,17 @@ class Backbone(nn.Module):
 
 
 class QNetwork(nn.Module):
-    """``Q(h, a)``: normalized inputs, two hidden layers with a residual connection, ReLU, a scalar output.
+    """``Q(h, a)``: normalized inputs, two hidden layers (with a residual connection by default), ReLU, a scalar output.
 
     :param state_dim: Width of ``h``.
     :param action_dim: Width of ``a``.
     :param hidden_dim: Width of the hidden layers.
-    :param norm: ``"batch_norm"`` (torch's, running-average decay 0.99), ``"batch_renorm"`` (sb3-contrib's
-        BatchRenorm1d, the same decay) or ``"none"``.
+    :param norm: Of the hidden layers: ``"batch_norm"`` (torch's, running-average decay 0.99), ``"batch_renorm"``
+        (sb3-contrib's BatchRenorm1d, the same decay), ``"layer_norm"`` or ``"none"``.
     :param renorm_warmup_steps: Steps during which BatchRenorm behaves as BatchNorm.
+    :param input_norm: Of ``h`` and ``a`` (one of ``norm``'s choices; ``None``: the same as ``norm``).
+    :param skip_connection: Add the (zero-padded) input to the second hidden layer, as the authors' transformer
+        critics do; their LSTM critics have none.
     """
 
     def __init__(
@@ -376,30 +379,38 @@ class QNetwork(nn.Module):
         hidden_dim: int = 256,
         norm: str = "batch_norm",
         renorm_warmup_steps: int = 100_000,
+        input_norm: str | None = None,
+        skip_connection: bool = True,
     ):
         super().__init__()
-        if norm not in CRITIC_NORMS:
-            raise ValueError(f"norm must be one of {CRITIC_NORMS}, got {norm!r}.")
+        input_norm = norm if input_norm is None else input_norm
+        for name, value in (("norm", norm), ("input_norm", input_norm)):
+            if value not in CRITIC_NORMS:
+                raise ValueError(f"{name} must be one of {CRITIC_NORMS}, got {value!r}.")
 
-        def make_norm(width: int) -> nn.Module:
-            if norm == "batch_norm":  # torch's momentum 0.01 is a running-average decay of 0.99
+        def make_norm(kind: str, width: int) -> nn.Module:
+            if kind == "batch_norm":  # torch's momentum 0.01 is a running-average decay of 0.99
                 return nn.BatchNorm1d(width, momentum=0.01)
-            if norm == "batch_renorm":
+            if kind == "batch_renorm":
                 return BatchRenorm1d(width, momentum=0.01, warmup_steps=renorm_warmup_steps)
+            if kind == "layer_norm":
+                return nn.LayerNorm(width)
             return nn.Identity()
 
         self.input_dim = state_dim + action_dim
         self.hidden_dim = hidden_dim
-        self.state_norm, self.action_norm = make_norm(state_dim), make_norm(action_dim)
-        self.hidden1, self.norm1 = nn.Linear(self.input_dim, hidden_dim), make_norm(hidden_dim)
-        self.hidden2, self.norm2 = nn.Linear(hidden_dim, hidden_dim), make_norm(hidden_dim)
+        self.skip_connection = skip_connection
+        self.state_norm, self.action_norm = make_norm(input_norm, state_dim), make_norm(input_norm, action_dim)
+        self.hidden1, self.norm1 = nn.Linear(self.input_dim, hidden_dim), make_norm(norm, hidden_dim)
+        self.hidden2, self.norm2 = nn.Linear(hidden_dim, hidden_dim), make_norm(norm, hidden_dim)
         self.output = nn.Linear(hidden_dim, 1)
 
     def forward(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """``(N, state_dim), (N, action_dim)`` -> ``(N,)``."""
         x = torch.cat([self.state_norm(state), self.action_norm(action)], dim=-1)
-        # The residual is the input, zero-padded or cut to the hidden width (as in the authors' critic).
-        skip = nn.functional.pad(x, (0, max(0, self.hidden_dim - self.input_dim)))[:, : self.hidden_dim]
-        x = torch.relu(self.norm1(self.hidden1(x)))
-        x = torch.relu(self.norm2(self.hidden2(x)) + skip)
-        return self.output(x)[:, 0]
+        hidden = torch.relu(self.norm1(self.hidden1(x)))
+        hidden = self.norm2(self.hidden2(hidden))
+        if self.skip_connection:
+            # The residual is the input, zero-padded or cut to the hidden width (as in the authors' critic).
+            hidden = hidden + nn.functional.pad(x, (0, max(0, self.hidden_dim - self.input_dim)))[:, : self.hidden_dim]
+        return self.output(torch.relu(hidden))[:, 0]
