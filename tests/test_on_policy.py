@@ -51,7 +51,7 @@ class RewardRecorder(BaseCallback):
 
 
 def test_ppo_rollouts_are_whole_episodes_with_the_env_rewards():
-    model = ApplePPO("CircleSquare-v0", n_envs=2, n_steps=20, batch_size=2, seed=0)
+    model = ApplePPO("CircleSquare-v0", n_envs=2, n_steps=20, batch_size=2, n_epochs=2, seed=0)
     recorder = RewardRecorder()
     model._setup_learn(40, recorder)
     recorder.init_callback(model)

@@ -31,7 +31,8 @@ class HAM(EpisodicOnPolicyAlgorithm, OnPolicyAlgorithm):
     "using the negative prediction loss directly as a reward yields similar results", appendix "HAM as a General
     Active Perception Method"); ``reward="binary"`` gives HAM's original 1 for each step whose predicted class is
     right. Hyperparameters follow the authors' HAM configuration: SGD with momentum 0.9, learning rate 8e-4 decaying
-    exponentially to 3.7358e-4, 64 episodes per update, beta 0.4, baseline coefficient 1.0, gamma 0.99.
+    exponentially to 3.7358e-4, beta 0.4, baseline coefficient 1.0, gamma 0.99, and 4 episodes per update as the
+    paper ran it with the loss reward (their ``ham_cl.yaml``; their binary-reward ``ham.yaml`` uses 64).
 
     :param env: An env id, a gymnasium (vector) env, or an SB3 VecEnv on the active-perception protocol.
     :param n_envs: Sub-envs when ``env`` is an id or a single env (must divide ``batch_size``).
@@ -60,7 +61,7 @@ class HAM(EpisodicOnPolicyAlgorithm, OnPolicyAlgorithm):
         n_envs: int | None = None,
         env_kwargs: dict[str, Any] | None = None,
         schedule_horizon: int | None = None,
-        batch_size: int = 64,
+        batch_size: int = 4,
         learning_rate: float = 8e-4,
         final_learning_rate: float = 3.7358e-4,
         gamma: float = 0.99,

@@ -24,10 +24,13 @@ class ApplePPO(EpisodicOnPolicyAlgorithm, PPO):
     (GAE), and the objective adds ``prediction_coef`` times the supervised prediction loss to PPO's clipped policy
     loss, value loss and entropy bonus.
 
-    The paper tunes PPO with HEBO but does not list the values; ours are SB3's PPO defaults with APPLE's optimizer
-    (AdamW, weight decay 1e-4): learning rate 3e-4, 512 steps per env and rollout, minibatches of 32 episodes,
-    4 epochs, gamma 0.99, GAE lambda 0.95, clip 0.2, value coefficient 0.5, prediction coefficient 1.0, gradient norm
-    0.5, and no dropout in the backbone (see :class:`ApplePPOPolicy`).
+    The paper tunes PPO with HEBO but does not list the values; the defaults are those of the authors' released
+    ``experiments/dense/ppo/ppo.yaml`` (AdamW, weight decay 1e-4): learning rate 2.97e-5, 2048 steps per env and
+    rollout, minibatches of 64 episodes, and 75 epochs, which makes the ~600 minibatch updates per rollout that their
+    update-to-data ratio of 0.0735 gives (they sample the minibatches with replacement; we pass over the rollout);
+    gamma 0.99, GAE lambda 0.95, clip 0.2 for the policy and the value, coefficients 0.244 (policy), 0.102
+    (entropy), 3.65 (value) and 29.3 (prediction), gradient norm 6918. The value loss is CleanRL's, as theirs:
+    ``0.5 * max((V - R)^2, (V_clipped - R)^2)``. The backbone runs without dropout (see :class:`ApplePPOPolicy`).
 
     :param env: An env id, a gymnasium (vector) env, or an SB3 VecEnv on the active-perception protocol.
     :param n_envs: Sub-envs when ``env`` is an id or a single env.
@@ -46,6 +49,7 @@ class ApplePPO(EpisodicOnPolicyAlgorithm, PPO):
     :param normalize_advantage: Normalize the advantages over each minibatch's steps.
     :param ent_coef: Weight of the entropy bonus (estimated as ``-log pi``, the policy being tanh-squashed).
     :param vf_coef: Weight of the value loss.
+    :param policy_coef: Weight of the clipped policy loss (the authors' ``pg_coef``).
     :param prediction_coef: Weight of the supervised prediction loss.
     :param max_grad_norm: Gradient-norm clipping.
     :param target_kl: Stop an iteration's epochs early when the KL estimate exceeds it (None: never).
@@ -63,19 +67,20 @@ class ApplePPO(EpisodicOnPolicyAlgorithm, PPO):
         env_kwargs: dict[str, Any] | None = None,
         schedule_horizon: int | None = None,
         backbone: str = "transformer",
-        learning_rate: float | Any = 3e-4,
-        n_steps: int = 512,
-        batch_size: int = 32,
-        n_epochs: int = 4,
+        learning_rate: float | Any = 2.9695768970045628e-05,
+        n_steps: int = 2048,
+        batch_size: int = 64,
+        n_epochs: int = 75,
         gamma: float = 0.99,
         gae_lambda: float = 0.95,
         clip_range: float | Any = 0.2,
-        clip_range_vf: float | None = None,
+        clip_range_vf: float | None = 0.2,
         normalize_advantage: bool = True,
-        ent_coef: float = 0.0,
-        vf_coef: float = 0.5,
-        prediction_coef: float = 1.0,
-        max_grad_norm: float = 0.5,
+        ent_coef: float = 0.10183484890107296,
+        vf_coef: float = 3.6505666899961824,
+        policy_coef: float = 0.24366512530575432,
+        prediction_coef: float = 29.292783067889683,
+        max_grad_norm: float = 6918.258967999205,
         target_kl: float | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
@@ -86,6 +91,7 @@ class ApplePPO(EpisodicOnPolicyAlgorithm, PPO):
         policy: Any = None,  # given by SB3's load(); the policy class is fixed
     ):
         self.prediction_coef = prediction_coef
+        self.policy_coef = policy_coef
         self.schedule_horizon = schedule_horizon
         policy_kwargs = dict(policy_kwargs or {})
         policy_kwargs.setdefault("backbone_kwargs", {"temporal_model": backbone})
@@ -162,12 +168,15 @@ class ApplePPO(EpisodicOnPolicyAlgorithm, PPO):
                     torch.min(advantage * ratio, advantage * torch.clamp(ratio, 1 - clip_range, 1 + clip_range)), m
                 )
 
-                # 3. The value loss against the GAE returns (optionally clipped around the old values).
+                # 3. The value loss against the GAE returns, with CleanRL's (and the authors') clipping: the larger of
+                #    the errors of the new value and of the new value clipped around the old one.
                 values = policy.values(states)
+                squared_error = (returns[episodes] - values) ** 2
                 if self.clip_range_vf is not None:
                     clip_vf = self.clip_range_vf(self._current_progress_remaining)
-                    values = old_values[episodes] + torch.clamp(values - old_values[episodes], -clip_vf, clip_vf)
-                value_loss = masked_mean((returns[episodes] - values) ** 2, m)
+                    clipped = old_values[episodes] + torch.clamp(values - old_values[episodes], -clip_vf, clip_vf)
+                    squared_error = torch.maximum(squared_error, (returns[episodes] - clipped) ** 2)
+                value_loss = 0.5 * masked_mean(squared_error, m)
 
                 # 4. The entropy bonus (-log pi estimates the entropy of the squashed Gaussian) and APPLE's
                 #    supervised prediction loss, weighted by w_t.
@@ -176,7 +185,7 @@ class ApplePPO(EpisodicOnPolicyAlgorithm, PPO):
                                                mask=batch.mask[episodes])
                 prediction_loss = self.prediction_loss(policy.prediction_head(states), episode_batch)
 
-                loss = (policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
+                loss = (self.policy_coef * policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
                         + self.prediction_coef * prediction_loss)
                 with torch.no_grad():
                     log_ratio = log_prob - old_log_prob[episodes]
