@@ -72,8 +72,9 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
     uniformly where it stays 1 cm inside the plate; the sensor at a uniformly random reachable position.
 
     ## Episode End
-    Terminates after ``step_limit`` steps. Before every touch the object shifts by Gaussian noise in its own frame
-    (``translation_noise`` in x and y, ``yaw_noise`` in yaw), as an object does that is pushed around by a finger.
+    Terminates after ``step_limit`` steps. After every touch (the first one at reset included) the object shifts by
+    Gaussian noise in its own frame (``translation_noise`` in x and y, ``yaw_noise`` in yaw), as an object does that
+    is pushed around by a finger; the prediction target is read after the shift, as in tactile-mnist.
 
     :param num_envs: Number of batched sub-envs.
     :param objects: The objects of the split, as height maps.
@@ -217,13 +218,6 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
             base_reward = -ACTION_PENALTY * np.sum(inner_action**2, axis=-1)
         moved = np.clip(self.sensor_xy + self.max_step * step, -self.sensor_limit, self.sensor_limit)
         for i in env_ids:
-            rng = self.env_rngs[i]
-            x, y, yaw = self.object_poses[i]
-            shift = rng.normal(0.0, self.translation_noise, size=2)
-            # The shift happens in the object's own frame, as tactile-mnist composes it.
-            self.object_poses[i] = (x + np.cos(yaw) * shift[0] - np.sin(yaw) * shift[1],
-                                    y + np.sin(yaw) * shift[0] + np.cos(yaw) * shift[1],
-                                    yaw + rng.normal(0.0, self.yaw_noise))
             self.sensor_xy[i] = moved[i]
             self.time_steps[i] += 1
             self._touch(i)
@@ -232,9 +226,20 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
         return base_reward, terminated, np.zeros(self.num_envs, dtype=bool)
 
     def _touch(self, env_id: int) -> None:
+        """Press the sensor onto the object; then the touch pushes the object (Gaussian noise in its own frame).
+
+        As in tactile-mnist, the push comes after the reading, so the next prediction's target (the object's pose for
+        Toolbox) already includes a shift that no reading has seen yet.
+        """
         patch = self.sensor.depth_patch(self._heights[env_id], self.objects.resolution, self.object_poses[env_id],
                                         self.sensor_xy[env_id])
         self.images[env_id], self.sensor_z[env_id] = self.sensor.render(patch)
+        rng = self.env_rngs[env_id]
+        x, y, yaw = self.object_poses[env_id]
+        shift = rng.normal(0.0, self.translation_noise, size=2)
+        self.object_poses[env_id] = (x + np.cos(yaw) * shift[0] - np.sin(yaw) * shift[1],
+                                     y + np.sin(yaw) * shift[0] + np.cos(yaw) * shift[1],
+                                     yaw + rng.normal(0.0, self.yaw_noise))
 
     def _record_prediction(self, prediction: Any, env_ids: np.ndarray) -> None:
         self._trail_quality[env_ids, self.time_steps[env_ids]] = self._prediction_quality(prediction, env_ids)

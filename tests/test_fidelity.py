@@ -1,0 +1,221 @@
+"""The defaults that follow the authors' released code, one test per row of docs/fidelity.md (row numbers in names).
+
+The tactile action space, loss scale and episode lengths (rows 1-3) are pinned in tests/test_tactile_envs.py.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+
+import apple_envs  # noqa: F401
+from sb3_apple import HAM, AppleCrossQ, AppleGrid, ApplePPO, AppleRND, AppleSAC
+from sb3_apple.common.algorithm import masked_mean
+from sb3_apple.common.callbacks import AppleEvalCallback, evaluate_active_perception
+from sb3_apple.common.policies import bound_log_std
+from sb3_apple.common.presets import get_preset
+from sb3_apple.common.schedules import cumulative_updates, learning_rate_factor
+from sb3_apple.common.torch_layers import ViTEncoder, flax_initialize
+
+SMALL = dict(learning_starts=64, batch_size=4, n_envs=2, seed=0)
+
+
+def _parameters(module: torch.nn.Module) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in module.parameters()]
+
+
+def _changed(before: list[torch.Tensor], module: torch.nn.Module) -> bool:
+    return any(not torch.equal(a, b) for a, b in zip(before, module.parameters()))
+
+
+@pytest.mark.parametrize("algorithm", [AppleRND, AppleGrid])
+def test_row04_rnd_and_grid_train_only_the_predictor_on_crossq_presets(algorithm):
+    assert issubclass(algorithm, AppleCrossQ) and not algorithm.trains_critic and not algorithm.trains_actor
+    model = algorithm("CircleSquare-v0", schedule_horizon=5000, **SMALL)
+    assert model.preset == get_preset("crossq", has_vision=False).override(learning_starts=64, batch_size=4)
+    policy = model.policy
+    critics, actor_head = _parameters(policy.critics), _parameters(policy.actor_head)
+    backbone, prediction_head = _parameters(policy.backbone), _parameters(policy.prediction_head)
+    log_ent_coef = model.log_ent_coef.detach().clone()
+    model.learn(192)
+    assert model.n_critic_updates > 0
+    assert _changed(backbone, policy.backbone) and _changed(prediction_head, policy.prediction_head)
+    assert not _changed(critics, policy.critics) and not _changed(actor_head, policy.actor_head)
+    assert torch.equal(log_ent_coef, model.log_ent_coef.detach())
+    assert "train/critic_loss" not in model.logger.name_to_value
+
+
+def test_row05_sac_vit_learning_rate_advances_with_updates():
+    preset = get_preset("sac", has_vision=True)
+    horizon = 1_000_000
+    total = cumulative_updates(preset.initial_utd, preset.final_utd, preset.utd_ramp_fraction, 1.0, horizon)
+    # the integral of 0.25 -> 1.5 over 40% then 1.5: 1.25 updates per env step on average
+    assert total == pytest.approx(1.25 * horizon)
+    model = AppleSAC("CircleSquare-v0", n_envs=2, seed=0, lr_schedule="cosine", lr_warmup_fraction=0.15,
+                     initial_utd=0.25, final_utd=1.5, utd_ramp_fraction=0.4, schedule_horizon=horizon)
+    for fraction in (0.15, 0.5, 0.8):
+        model.n_critic_updates = int(fraction * total)
+        assert model.learning_rate_progress() == pytest.approx(fraction, abs=1e-6)
+        factor = learning_rate_factor("cosine", model.learning_rate_progress(), 0.15)
+        expected = 1.0 if fraction == 0.15 else 0.5 * (1 + math.cos(math.pi * (fraction - 0.15) / 0.85))
+        assert factor == pytest.approx(expected, abs=1e-5)
+    # the warm-up peaks where 15% of the updates are made: near 27.5% of the env steps
+    peak = next(p for p in np.linspace(0, 1, 10_001)
+                if cumulative_updates(0.25, 1.5, 0.4, p, horizon) >= 0.15 * total)
+    assert peak == pytest.approx(0.2755, abs=1e-3)
+    env_steps = AppleSAC("CircleSquare-v0", n_envs=2, seed=0, lr_schedule_unit="env_steps", schedule_horizon=100)
+    env_steps.num_timesteps = 30
+    assert env_steps.learning_rate_progress() == pytest.approx(0.3)
+
+
+def test_row06_log_std_is_bounded_smoothly_and_starts_near_sigma_0_22():
+    raw = torch.linspace(-50, 50, 1001)
+    bounded = bound_log_std(raw, "tanh")
+    assert bounded.min() >= -5.0 and bounded.max() <= 2.0 and torch.all(bounded.diff() >= 0)
+    torch.testing.assert_close(bounded, -5 + 3.5 * (torch.tanh(2 * raw / 7) + 1))
+    assert math.exp(float(bound_log_std(torch.zeros(1), "tanh"))) == pytest.approx(0.2231, abs=1e-4)
+    torch.testing.assert_close(bound_log_std(raw, "clamp"), raw.clamp(-5, 2))
+    model = AppleCrossQ("CircleSquare-v0", n_envs=2, seed=0)
+    assert model.policy.log_std_bound == "tanh"
+    with pytest.raises(ValueError, match="log_std_bound"):
+        AppleCrossQ("CircleSquare-v0", n_envs=2, policy_kwargs={"log_std_bound": "soft"})
+
+
+def test_row07_sparse_prediction_loss_is_the_mean_over_steps():
+    model = AppleRND("CircleSquare-sparse-v0", schedule_horizon=5000, **{**SMALL, "learning_starts": 10_000})
+    model.learn(64)
+    batch = model.replay_buffer.sample(4)
+    assert float(batch.weights.sum()) == 4.0  # one labelled step per episode
+    model.policy.set_training_mode(True)
+    torch.manual_seed(1)
+    with torch.no_grad():
+        states = model.policy.backbone(batch.observations)[:, :-1]
+        losses = model.target_layout.torch_loss(model.policy.prediction_head(states), batch.targets, batch.weights)
+    expected = masked_mean(losses, batch.mask.float())
+    model.n_critic_updates = model.preset.policy_delay - 1  # the next update has its actor round
+    torch.manual_seed(1)
+    model._update(batch)
+    recorded = model._train_stats["prediction_loss"][0]
+    torch.testing.assert_close(recorded, expected)
+    assert float(recorded) < float(losses.sum() / batch.weights.sum()) / 4  # 16x weaker than over sum(w)
+
+
+def test_row08_evaluation_samples_actions_by_default():
+    model = AppleCrossQ("CircleSquare-v0", n_envs=2, seed=0)
+    callback = AppleEvalCallback("CircleSquare-v0", n_envs=2, num_episodes=2)
+    assert callback.deterministic is False
+    assert evaluate_active_perception.__defaults__ == (False,)
+    observation = callback.eval_env.reset()
+    actions = [model.predict(observation, deterministic=False)[0]["action"] for _ in range(2)]
+    assert not np.array_equal(*actions)
+    deterministic = [model.predict(observation, deterministic=True)[0]["action"] for _ in range(2)]
+    np.testing.assert_array_equal(*deterministic)
+
+
+class CountEnvSteps(BaseCallback):
+    def _on_step(self) -> bool:
+        return True
+
+
+@pytest.mark.parametrize("count_reset_steps", [True, False])
+def test_row09_env_steps_count_the_reset_step(count_reset_steps):
+    model = AppleCrossQ("CircleSquare-v0", schedule_horizon=5000, count_reset_steps=count_reset_steps,
+                        **{**SMALL, "learning_starts": 10_000})
+    counter = CountEnvSteps()
+    model.learn(340, callback=counter)
+    transitions, episodes = counter.n_calls * model.n_envs, int(model.replay_buffer.num_episodes)
+    assert model.num_timesteps == 340 and episodes == 20
+    # counted: 17 steps per 16-step episode (320 transitions); else one per transition
+    assert transitions == (320 if count_reset_steps else 340)
+
+
+def test_row10_vision_buffer_holds_1_25m_per_env_or_the_whole_run(monkeypatch):
+    import sb3_apple.common.algorithm as algorithm_module
+
+    assert get_preset("crossq", has_vision=True).vision_buffer_size_per_env == 1_250_000
+    model = AppleCrossQ("TactileMNIST-v0", n_envs=2, seed=0, env_kwargs={"max_objects": 10})
+    sizes = []  # the capacity asked for, without allocating it here
+    monkeypatch.setattr(algorithm_module, "EpisodeReplayBuffer", lambda size, *args: sizes.append(size))
+    model.schedule_horizon = 5_000_000
+    model._make_replay_buffer()
+    model.schedule_horizon = 100_000  # a shorter run: its whole length
+    model._make_replay_buffer()
+    assert sizes == [2_500_000, 100_000 + 3 * 16]
+
+
+def test_row11_baseline_configs():
+    lstm = get_preset("crossq", has_vision=False, temporal_model="lstm")
+    assert (lstm.batch_size, lstm.critic_norm, lstm.critic_input_norm, lstm.critic_skip_connection) == (
+        32, "layer_norm", "batch_norm", False)
+    assert lstm.initial_utd == pytest.approx(3.1856, abs=1e-4) and lstm.final_utd == pytest.approx(0.6151, abs=1e-4)
+    assert lstm.max_grad_norm == pytest.approx(0.1, abs=1e-3) and lstm.utd_ramp_fraction == 1.0
+    model = AppleCrossQ("CircleSquare-v0", backbone="lstm", n_envs=2, seed=0)
+    temporal = model.policy.backbone.temporal
+    assert temporal.lstm.hidden_size == 64 and [m.out_features for m in model.policy.backbone.embedding
+                                                 if isinstance(m, torch.nn.Linear)] == [64, 64]
+    assert not model.policy.critics[0].skip_connection
+    assert isinstance(model.policy.critics[0].norm1, torch.nn.LayerNorm)
+    assert isinstance(model.policy.critics[0].state_norm, torch.nn.BatchNorm1d)
+    ppo = ApplePPO("CircleSquare-v0", n_envs=4, seed=0)
+    assert (ppo.n_steps, ppo.batch_size, ppo.n_epochs) == (2048, 64, 75)
+    assert ppo.prediction_coef == pytest.approx(29.29, abs=0.01) and ppo.policy_coef == pytest.approx(0.2437, abs=1e-4)
+    # their UTD of 0.0735 over 2048 x 4 counted steps: ~602 minibatch updates per rollout; 75 epochs of 8 make 600
+    assert round(0.07350266997999763 * 2048 * 4) == 602
+    assert HAM("MHSB-v0", n_envs=4, seed=0).batch_size == 4
+
+
+def _truncated_std(tensor: torch.Tensor) -> float:
+    return float(tensor.detach().flatten().std())
+
+
+def test_row12_flax_initialisation():
+    torch.manual_seed(0)
+    layer = flax_initialize(torch.nn.Linear(400, 300))
+    assert torch.all(layer.bias == 0)
+    # LeCun normal, truncated at 2 sigma with the variance restored: std 1 / sqrt(fan_in), nothing beyond the cut
+    assert _truncated_std(layer.weight) == pytest.approx(1 / math.sqrt(400), rel=0.02)
+    assert layer.weight.abs().max() <= 2 / math.sqrt(400) / 0.8796 + 1e-6
+    vit = flax_initialize(ViTEncoder((32, 32, 3), width=1024))  # wide, for enough samples of each parameter
+    assert torch.all(vit.patchify.bias == 0)
+    assert _truncated_std(vit.patchify.weight) == pytest.approx(0.02 / math.sqrt(8 * 8 * 3), rel=0.05)
+    assert _truncated_std(vit.position_embedding) == pytest.approx(0.02 / math.sqrt(17), rel=0.05)
+    assert _truncated_std(vit.cls_token) == pytest.approx(0.02, rel=0.15)
+    model = AppleCrossQ("CircleSquare-v0", n_envs=2, seed=0)
+    assert model.policy.weight_init == "flax" and torch.all(model.policy.actor_head.bias == 0)
+    torch_default = AppleCrossQ("CircleSquare-v0", n_envs=2, seed=0, policy_kwargs={"weight_init": "torch"})
+    assert not torch.all(torch_default.policy.actor_head.bias == 0)
+
+
+def test_row13_toolbox_target_includes_the_push_after_the_last_touch():
+    from apple_envs.tactile.tactile_env import ToolboxVectorEnv
+
+    env = ToolboxVectorEnv(1)
+    touched = []
+    depth_patch = env.sensor.depth_patch
+    env.sensor.depth_patch = lambda heights, resolution, pose, xy: touched.append(np.array(pose)) or depth_patch(
+        heights, resolution, pose, xy)
+    env.reset(seed=0)
+    action = {"action": np.zeros((1, 3), np.float32), "prediction": np.zeros((1, 4), np.float32)}
+    for _ in range(3):
+        env.step(action)
+        pose = ToolboxVectorEnv.pose_from_target(env._prediction_target())[0]
+        np.testing.assert_allclose(pose[:2], env.object_poses[0, :2], atol=1e-6)
+        assert np.linalg.norm(pose[:2] - touched[-1][:2]) > 1e-5  # moved since the last reading
+
+
+def test_row15_padded_steps_stay_out_of_the_critic_statistics():
+    model = AppleCrossQ("CircleSquare-v0", schedule_horizon=5000, **{**SMALL, "learning_starts": 10_000})
+    model.learn(64)
+    batch = model.replay_buffer.sample(4)
+    mask = batch.mask.clone()
+    mask[0, 10:] = False  # as if the first episode had ended after 10 steps
+    batch = batch._replace(mask=mask)
+    rows = []
+    q_values = model.policy.q_values
+    model.policy.q_values = lambda states, actions, target=False: rows.append(len(states)) or q_values(
+        states, actions, target)
+    model.policy.set_training_mode(True)
+    model._critic_step(batch, torch.ones(()))
+    assert rows[0] == 2 * int(mask.sum())  # the joint pass over the existing current and next steps only
