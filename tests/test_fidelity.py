@@ -219,3 +219,20 @@ def test_row15_padded_steps_stay_out_of_the_critic_statistics():
     model.policy.set_training_mode(True)
     model._critic_step(batch, torch.ones(()))
     assert rows[0] == 2 * int(mask.sum())  # the joint pass over the existing current and next steps only
+
+
+def test_circle_square_follows_ap_gym_with_the_paper_text_as_options():
+    from apple_envs.glimpse.circle_square import CircleSquareVectorEnv
+
+    action = {"action": np.array([[1.0, 1.0]], np.float32), "prediction": np.zeros((1, 2), np.float32)}
+    for kwargs, step, penalty, blind_loss in (
+        ({}, 0.2 / math.sqrt(2), 1e-3 * math.sqrt(2), 1.0),  # ap_gym 0.5.0: disk, ||a||, CE / ln 2
+        ({"action_mode": "box", "action_penalty": "squared_norm", "normalize_loss": False, "max_step_length": 0.4},
+         0.4, 2e-3, math.log(2)),  # the paper's text: 5.6 px per axis, ||a||^2, plain CE
+    ):
+        env = CircleSquareVectorEnv(1, **kwargs)
+        env.reset(seed=0)
+        env.positions[:] = 0.0
+        _, reward, *_ = env.step(action)
+        np.testing.assert_allclose(env.positions[0], [step, step], atol=1e-6)
+        np.testing.assert_allclose(reward, -penalty - blind_loss, atol=1e-6)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from apple_envs.glimpse.datasets import CircleSquareImages
@@ -41,6 +43,8 @@ class CircleSquareVectorEnv(GlimpseClassificationVectorEnv):
     :param with_prediction: False removes the prediction and the loss (``CircleSquareHideAndSeekNoPrediction``).
     :param step_limit: Episode length.
     :param render_mode: ``None`` or ``"rgb_array"``.
+    :param kwargs: The glimpse parameters of :class:`GlimpseClassificationVectorEnv` (step size, the paper text's
+        ``action_mode="box"``, ``action_penalty="squared_norm"`` and ``normalize_loss=False``).
     """
 
     def __init__(
@@ -51,6 +55,7 @@ class CircleSquareVectorEnv(GlimpseClassificationVectorEnv):
         with_prediction: bool = True,
         step_limit: int = 16,
         render_mode: str | None = None,
+        **kwargs: Any,
     ):
         self.circle_square_images = CircleSquareImages(show_gradient=show_gradient)
         super().__init__(
@@ -59,6 +64,7 @@ class CircleSquareVectorEnv(GlimpseClassificationVectorEnv):
             step_limit=step_limit,
             with_prediction=with_prediction,
             render_mode=render_mode,
+            **kwargs,
         )
         self.hide_and_seek = hide_and_seek
 

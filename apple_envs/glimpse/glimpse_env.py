@@ -52,8 +52,8 @@ class GlimpseClassificationVectorEnv(ActivePerceptionVectorEnv):
 
     ## Action Space
     ``Dict(action=Box(-1, 1, (2,)), prediction=Box(-inf, inf, (K,)))``. The action moves the glimpse: it is projected
-    into the unit disk and scaled by ``max_step_length`` in normalized coordinates, and the position is clipped to
-    [-1, 1]. The prediction holds the logits of the K classes. (Without a prediction, the prediction space is the
+    into the unit disk (``action_mode="disk"``, ap_gym's code; ``"box"``: per axis, the paper's text) and scaled by
+    ``max_step_length`` in normalized coordinates, and the position is clipped to [-1, 1]. The prediction holds the logits of the K classes. (Without a prediction, the prediction space is the
     empty ``Box(-1, 1, (0,))``.)
 
     ## Observation Space
@@ -62,8 +62,9 @@ class GlimpseClassificationVectorEnv(ActivePerceptionVectorEnv):
     over the positions where the glimpse fits in the image; ``time_step`` is ``2 t / T - 1``.
 
     ## Rewards
-    ``-1e-3 * ||action||`` (the inner action, after clipping) minus the prediction loss, the cross-entropy of the
-    logits normalized by ``ln K``.
+    ``-1e-3 * ||action||`` (the inner action, after clipping; ap_gym's code; ``action_penalty="squared_norm"``:
+    ``-1e-3 * ||action||^2``, the paper's text) minus the prediction loss, the cross-entropy of the logits normalized
+    by ``ln K`` (ap_gym 0.5.0; ``normalize_loss=False``: plain, as the paper's text and older ap_gym).
 
     ## Starting State
     A uniformly random image of the dataset and a uniformly random glimpse position.
@@ -77,6 +78,9 @@ class GlimpseClassificationVectorEnv(ActivePerceptionVectorEnv):
     :param max_step_length: Largest glimpse move per step, in normalized coordinates (the span of [-1, 1]).
     :param step_limit: Episode length ``T``.
     :param with_prediction: False removes the prediction and the loss (the NO-PRED ablation).
+    :param action_mode: ``"disk"`` or ``"box"`` (see the action space).
+    :param action_penalty: ``"norm"`` or ``"squared_norm"`` (see the rewards).
+    :param normalize_loss: Divide the cross-entropy by ``ln K``.
     :param render_mode: ``None`` or ``"rgb_array"``.
     """
 
@@ -88,6 +92,9 @@ class GlimpseClassificationVectorEnv(ActivePerceptionVectorEnv):
         max_step_length: float = 0.2,
         step_limit: int = 16,
         with_prediction: bool = True,
+        action_mode: str = "disk",
+        action_penalty: str = "norm",
+        normalize_loss: bool = True,
         render_mode: str | None = None,
     ):
         height, width, channels = dataset.image_shape
@@ -95,6 +102,11 @@ class GlimpseClassificationVectorEnv(ActivePerceptionVectorEnv):
             raise ValueError(f"glimpse_size={glimpse_size} must lie in [1, {min(height, width)}] for {height}x{width} images.")
         if step_limit < 1:
             raise ValueError(f"step_limit must be at least 1, got {step_limit}.")
+        if action_mode not in ("disk", "box"):
+            raise ValueError(f"action_mode must be 'disk' or 'box', got {action_mode!r}.")
+        if action_penalty not in ("norm", "squared_norm"):
+            raise ValueError(f"action_penalty must be 'norm' or 'squared_norm', got {action_penalty!r}.")
+        self.action_mode, self.action_penalty = action_mode, action_penalty
         observation_space = gym.spaces.Dict(
             {
                 "glimpse": gym.spaces.Box(0.0, 1.0, (glimpse_size, glimpse_size, channels), np.float32),
@@ -106,7 +118,7 @@ class GlimpseClassificationVectorEnv(ActivePerceptionVectorEnv):
         if with_prediction:
             prediction_space = gym.spaces.Box(-np.inf, np.inf, (dataset.num_classes,), np.float32)
             target_space = gym.spaces.Discrete(dataset.num_classes)
-            loss_fn = CrossEntropyLoss(dataset.num_classes)
+            loss_fn = CrossEntropyLoss(dataset.num_classes, normalize=normalize_loss)
         else:
             prediction_space = target_space = empty_prediction_space()
             loss_fn = ZeroLoss()
@@ -150,7 +162,8 @@ class GlimpseClassificationVectorEnv(ActivePerceptionVectorEnv):
         self, inner_action: np.ndarray, prediction: Any, active: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         self._record_prediction(prediction, active)
-        moved = np.clip(self.positions + self.max_step_length * project_to_unit_disk(inner_action), -1.0, 1.0)
+        step = project_to_unit_disk(inner_action) if self.action_mode == "disk" else inner_action
+        moved = np.clip(self.positions + self.max_step_length * step, -1.0, 1.0)
         self.positions = np.where(active[:, None], moved, self.positions)
         self.time_steps += active
         self._trail_positions[active, self.time_steps[active]] = self.positions[active]
@@ -160,6 +173,8 @@ class GlimpseClassificationVectorEnv(ActivePerceptionVectorEnv):
 
     def _base_reward(self, inner_action: np.ndarray) -> np.ndarray:
         """The reward before the prediction loss, after the glimpse has moved."""
+        if self.action_penalty == "squared_norm":
+            return -ACTION_PENALTY * np.sum(inner_action**2, axis=-1)
         return -ACTION_PENALTY * np.linalg.norm(inner_action, axis=-1)
 
     def _record_prediction(self, prediction: Any, active: np.ndarray) -> None:
@@ -258,5 +273,8 @@ class CIFAR10VectorEnv(GlimpseClassificationVectorEnv):
         split: str = "train",
         step_limit: int = 16,
         render_mode: str | None = None,
+        **kwargs: Any,
     ):
-        super().__init__(num_envs, CIFAR10Images(data_dir, split), step_limit=step_limit, render_mode=render_mode)
+        super().__init__(
+            num_envs, CIFAR10Images(data_dir, split), step_limit=step_limit, render_mode=render_mode, **kwargs
+        )
