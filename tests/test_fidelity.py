@@ -236,3 +236,15 @@ def test_circle_square_follows_ap_gym_with_the_paper_text_as_options():
         _, reward, *_ = env.step(action)
         np.testing.assert_allclose(env.positions[0], [step, step], atol=1e-6)
         np.testing.assert_allclose(reward, -penalty - blind_loss, atol=1e-6)
+
+
+def test_row18_critics_value_the_actor_loss_in_evaluation_mode():
+    model = AppleCrossQ("CircleSquare-v0", n_envs=2, seed=0)
+    policy = model.policy
+    policy.set_training_mode(True)
+    with policy.frozen_critics():
+        assert not policy.critics.training and not any(p.requires_grad for p in policy.critics.parameters())
+        running_mean = policy.critics[0].state_norm.running_mean.clone()
+        policy.q_values(torch.randn(8, policy.backbone.output_dim), torch.rand(8, 2))
+        torch.testing.assert_close(policy.critics[0].state_norm.running_mean, running_mean)  # statistics untouched
+    assert policy.critics.training and all(p.requires_grad for p in policy.critics.parameters())
