@@ -248,3 +248,20 @@ def test_row18_critics_value_the_actor_loss_in_evaluation_mode():
         policy.q_values(torch.randn(8, policy.backbone.output_dim), torch.rand(8, 2))
         torch.testing.assert_close(policy.critics[0].state_norm.running_mean, running_mean)  # statistics untouched
     assert policy.critics.training and all(p.requires_grad for p in policy.critics.parameters())
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_attention_dropout_mask_is_shared_over_batch_and_heads(shared):
+    from sb3_apple.common.torch_layers import attention
+
+    torch.manual_seed(0)
+    steps = 6
+    q = k = torch.zeros(3, 4, steps, 8)  # uniform weights, so the output shows the kept entries
+    v = torch.eye(steps).expand(3, 4, steps, steps)
+    out = attention(q, k, v, dropout_p=0.5, causal=False, shared_dropout=shared)
+    same = all(torch.equal(out[0, 0], out[b, h]) for b in range(3) for h in range(4))
+    assert same == shared
+    kept = out[out != 0]
+    torch.testing.assert_close(kept, torch.full_like(kept, 2.0 / steps))  # 1 / (1 - p) times the weight 1 / T
+    model = AppleCrossQ("CircleSquare-v0", n_envs=2, seed=0)
+    assert all(block.shared_attention_dropout for block in model.policy.backbone.temporal.blocks)

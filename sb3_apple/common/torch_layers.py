@@ -79,18 +79,25 @@ def _future_mask(steps: int, device: torch.device) -> torch.Tensor:
         return torch.ones(steps, steps, dtype=torch.bool, device=device).triu(1)
 
 
-def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout_p: float, causal: bool) -> torch.Tensor:
+def attention(
+    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout_p: float, causal: bool, shared_dropout: bool = True
+) -> torch.Tensor:
     """Multi-head attention ``(B, heads, T, d)``, dropout on the attention weights.
 
-    ``scaled_dot_product_attention`` is torch's fused kernel; with dropout on the CPU it falls back to its unfused math
-    path with torch's slow Bernoulli masks, so that path is written out here with :func:`dropout` instead.
+    With ``shared_dropout`` (the authors' code: Flax's ``broadcast_dropout=True``), one ``(T, T)`` keep mask serves
+    every batch entry and head; otherwise each weight has its own. ``scaled_dot_product_attention`` is torch's fused
+    kernel; it cannot share masks, and with dropout on the CPU it falls back to its unfused math path with torch's
+    slow Bernoulli masks, so that path is written out here with :func:`dropout` instead.
     """
-    if dropout_p == 0.0 or q.device.type != "cpu":
+    if dropout_p == 0.0 or (q.device.type != "cpu" and not shared_dropout):
         return nn.functional.scaled_dot_product_attention(q, k, v, dropout_p=dropout_p, is_causal=causal)
     scores = (q * (q.shape[-1] ** -0.5)) @ k.transpose(-2, -1)
     if causal:
         scores = scores.masked_fill(_future_mask(q.shape[-2], q.device), float("-inf"))
-    return dropout(scores.softmax(dim=-1), dropout_p, training=True) @ v
+    weights = scores.softmax(dim=-1)
+    if shared_dropout:
+        return (weights * _keep_mask(weights.shape[-2:], dropout_p, q.device)) @ v
+    return dropout(weights, dropout_p, training=True) @ v
 
 
 def variance_scaling_(tensor: torch.Tensor, scale: float, fan_in: int) -> torch.Tensor:
@@ -140,6 +147,7 @@ class ViTEncoder(nn.Module):
     :param num_heads: Attention heads.
     :param dropout: Dropout in the blocks.
     :param scale_uint8: Divide the input by 255 (the images are stored and fed as uint8).
+    :param shared_attention_dropout: See :class:`PreLNBlock`.
     """
 
     def __init__(
@@ -151,6 +159,7 @@ class ViTEncoder(nn.Module):
         num_heads: int = 8,
         dropout: float = 0.1,
         scale_uint8: bool = True,
+        shared_attention_dropout: bool = True,
     ):
         super().__init__()
         height, width_px, channels = image_shape
@@ -160,7 +169,10 @@ class ViTEncoder(nn.Module):
         self.cls_token = nn.Parameter(torch.zeros(1, 1, width))
         self.position_embedding = nn.Parameter(torch.randn(1, num_patches + 1, width) * 0.02)
         self.blocks = nn.Sequential(
-            *(PreLNBlock(width, num_heads, width, dropout, causal=False) for _ in range(num_layers))
+            *(
+                PreLNBlock(width, num_heads, width, dropout, False, shared_attention_dropout)
+                for _ in range(num_layers)
+            )
         )
         self.output_dim = width
 
@@ -226,13 +238,24 @@ class PreLNBlock(nn.Module):
     :param feedforward_dim: Hidden width of the MLP.
     :param dropout: Dropout on attention weights, the attention output and the MLP.
     :param causal: Whether a token attends to earlier tokens only.
+    :param shared_attention_dropout: One attention-dropout mask for all batch entries and heads (the authors' code),
+        else one per weight; see :func:`attention`.
     """
 
-    def __init__(self, width: int, num_heads: int, feedforward_dim: int, dropout: float, causal: bool):
+    def __init__(
+        self,
+        width: int,
+        num_heads: int,
+        feedforward_dim: int,
+        dropout: float,
+        causal: bool,
+        shared_attention_dropout: bool = True,
+    ):
         super().__init__()
         if width % num_heads != 0:
             raise ValueError(f"width={width} must be divisible by num_heads={num_heads}.")
         self.num_heads, self.dropout, self.causal = num_heads, dropout, causal
+        self.shared_attention_dropout = shared_attention_dropout
         self.attention_norm = nn.LayerNorm(width)
         self.qkv = nn.Linear(width, 3 * width)
         self.attention_output = nn.Linear(width, width)
@@ -253,7 +276,9 @@ class PreLNBlock(nn.Module):
             .reshape(batch, steps, 3, self.num_heads, width // self.num_heads)
             .permute(2, 0, 3, 1, 4)
         )
-        attended = attention(q, k, v, self.dropout if self.training else 0.0, self.causal)
+        attended = attention(
+            q, k, v, self.dropout if self.training else 0.0, self.causal, self.shared_attention_dropout
+        )
         attended = attended.transpose(1, 2).reshape(batch, steps, width)
         x = x + self.output_dropout(self.attention_output(attended))
         return x + self.mlp(self.mlp_norm(x))
@@ -268,6 +293,7 @@ class CausalTransformer(nn.Module):
     :param num_heads: Attention heads.
     :param feedforward_dim: Hidden width of the blocks' MLP.
     :param dropout: Dropout on the inputs, in attention and in the MLP.
+    :param shared_attention_dropout: See :class:`PreLNBlock`.
     """
 
     def __init__(
@@ -278,13 +304,17 @@ class CausalTransformer(nn.Module):
         num_heads: int = 8,
         feedforward_dim: int = 64,
         dropout: float = 0.1,
+        shared_attention_dropout: bool = True,
     ):
         super().__init__()
         self.model_dim = model_dim
         self.input_projection = nn.Linear(input_dim, model_dim)
         self.input_dropout = Dropout(dropout)
         self.blocks = nn.Sequential(
-            *(PreLNBlock(model_dim, num_heads, feedforward_dim, dropout, causal=True) for _ in range(num_layers))
+            *(
+                PreLNBlock(model_dim, num_heads, feedforward_dim, dropout, True, shared_attention_dropout)
+                for _ in range(num_layers)
+            )
         )
         self.output_dim = model_dim
 
