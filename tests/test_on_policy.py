@@ -58,7 +58,7 @@ def test_ppo_rollouts_are_whole_episodes_with_the_env_rewards():
     assert model.collect_rollouts(model.env, recorder, None, model.n_steps)
     batch = model.rollout_episodes()
     # 20 steps per env round up to two whole 16-step episodes per env
-    assert len(batch.mask) == 4 and bool(batch.mask.all()) and model.num_timesteps == 64
+    assert len(batch.mask) == 4 and bool(batch.mask.all()) and model.num_timesteps == 64 + 4  # + the reset steps
     with torch.no_grad():
         states = model.policy.backbone(batch.observations)[:, :-1]
         rewards = model.loss_augmented_rewards(model.policy.prediction_head(states), batch)

@@ -105,11 +105,13 @@ def test_on_policy_methods_run_and_resume_by_name(method, overrides, tmp_path):
     out = tmp_path / method
     train_run(method, "CircleSquare-v0", 64, out, eval_every=32, eval_episodes=2, checkpoint_every=32,
               overrides=overrides)
-    assert steps_of(out / "curve.csv") == [32, 64] and not (out / "checkpoint_replay_buffer.pkl").exists()
+    # whole-episode rollouts overshoot an evaluation point by a few counted steps (the reset steps among them)
+    assert [step // 32 for step in steps_of(out / "curve.csv")] == [1, 2]
+    assert not (out / "checkpoint_replay_buffer.pkl").exists()
     (out / "done").unlink()  # ask for more steps: the run resumes from its checkpoint
     train_run(method, "CircleSquare-v0", 128, out, eval_every=32, eval_episodes=2, checkpoint_every=32,
               overrides=overrides)
-    assert steps_of(out / "curve.csv") == [32, 64, 96, 128]
+    assert [step // 32 for step in steps_of(out / "curve.csv")] == [1, 2, 3, 4]
 
 
 def test_hide_and_seek_curves_are_base_returns_with_the_no_pred_ablation(tmp_path):

@@ -146,10 +146,12 @@ class EpisodicOnPolicyAlgorithm:
     ``predict`` with the episode history, episode metrics in the logs, atomic saves.
 
     Subclasses set ``observe_actions`` (feed ``a_{t-1}`` to the backbone as ``previous_action``, as HAM does) and
-    implement ``train()``.
+    implement ``train()``. Env steps count the autoreset step of every episode, as the off-policy algorithms and the
+    authors' code do (docs/fidelity.md, row 9); set ``count_reset_steps = False`` on a model to count transitions.
     """
 
     observe_actions: bool = False
+    count_reset_steps: bool = True
 
     @staticmethod
     def _adapt_env(env: Any, n_envs: int, env_kwargs: dict[str, Any] | None) -> ActivePerceptionVecEnv | None:
@@ -251,7 +253,7 @@ class EpisodicOnPolicyAlgorithm:
             steps = history.append(observation)
             actions, predictions = self._act(history, steps, deterministic=False)
             new_obs, rewards, dones, infos = env.step({"action": self._unscale_inner(actions), "prediction": predictions})
-            self.num_timesteps += n_envs
+            self.num_timesteps += n_envs + (int(np.count_nonzero(dones)) if self.count_reset_steps else 0)
             steps_per_env += 1
             callback.update_locals(locals())
             if not callback.on_step():
