@@ -49,6 +49,35 @@ def test_backbone_is_causal(temporal_model, space, training):
     assert not torch.allclose(states[:, 5:], changed_states[:, 5:])
 
 
+@pytest.mark.parametrize("temporal_model", ["transformer", "lstm"])
+@pytest.mark.parametrize("space", ["glimpse", "tactile"])
+def test_incremental_acting_equals_the_full_recomputation(temporal_model, space):
+    from sb3_apple.common.history import EpisodeHistory
+
+    observation_space = TACTILE_SPACE if space == "tactile" else gym.make("CircleSquare-v0").observation_space
+    torch.manual_seed(0)
+    backbone = Backbone(observation_space, temporal_model, embedding_dims=(16,)).eval()
+    incremental, full = (EpisodeHistory(observation_space, 8, 3) for _ in range(2))
+    rng = np.random.default_rng(0)
+    observation_space.seed(0)
+    with torch.no_grad():
+        for t in range(20):  # episodes of different lengths that start at different times
+            starts = rng.random(3) < 0.2 if t else np.ones(3, bool)
+            starts |= incremental.lengths > 8
+            samples = [observation_space.sample() for _ in range(3)]
+            observation = {key: np.stack([sample[key] for sample in samples]) for key in observation_space.spaces}
+            for history in (incremental, full):
+                history.start_episodes(starts)
+            steps = incremental.append(observation)
+            np.testing.assert_array_equal(full.append(observation), steps)
+            expected = full.latest_states(backbone, steps, torch.device("cpu"), incremental=False)
+            incremental = incremental.copy()  # as predict() carries it
+            actual = incremental.latest_states(backbone, steps, torch.device("cpu"))
+            torch.testing.assert_close(actual, expected, atol=2e-5, rtol=1e-4)
+    with pytest.raises(RuntimeError, match="evaluation mode"):
+        backbone.train().step(observation, incremental.cache, torch.as_tensor(steps))
+
+
 def test_dropout_keeps_each_element_with_probability_1_minus_p():
     kept = dropout(torch.ones(500, 1000), 0.1, training=True)
     assert kept.unique().tolist() == [0.0, pytest.approx(1 / 0.9)]

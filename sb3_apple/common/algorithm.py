@@ -62,6 +62,8 @@ class AppleAlgorithm:
     # False for APPLE-RND and APPLE-GRID, as the authors run them (``disable_critic_update``): no critic step, so only
     # the prediction loss trains the backbone.
     trains_critic: bool = True
+    # predict() steps the backbone on a cache of the episode so far (O(1) per env step); False recomputes the episode.
+    incremental_acting: bool = True
 
     def __init__(
         self,
@@ -300,8 +302,7 @@ class AppleAlgorithm:
         steps = state.append(observation)
         self.policy.set_training_mode(False)  # as SB3's predict: no dropout, normalization by running statistics
         with torch.no_grad():
-            # Causal: h at index t depends on o_0..o_t only, so the unused tail of the history is harmless.
-            states = self.policy.backbone(state.as_tensors(self.device))[torch.arange(num_envs), torch.as_tensor(steps)]
+            states = state.latest_states(self.policy.backbone, steps, self.device, self.incremental_acting)
             actions, _ = self.policy.sample_action(states, deterministic)
             predictions = self._predictions(states, actions)
         actions = actions.cpu().numpy()[:, : self.inner_action_dim]

@@ -1,10 +1,13 @@
 """The running episodes' observations: the state that the APPLE algorithms' ``predict`` carries from step to step.
 
-A causal backbone recomputes ``h_t`` from ``o_0..o_t`` at every step, so the state is simply the history itself,
-preallocated to the longest episode.
+The state is the history itself, preallocated to the longest episode, and what the backbone keeps of it (the
+transformer's keys and values, or the LSTM's carry), so that ``h_t`` costs one step of the backbone at every ``t``
+instead of a pass over ``o_0..o_t``.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -26,12 +29,14 @@ class EpisodeHistory:
             for key, space in observation_space.spaces.items()
         }
         self.lengths = np.zeros(num_envs, dtype=np.int64)
+        self.cache: list[torch.Tensor] | None = None  # the backbone's, made at the first latest_states()
 
     def copy(self) -> EpisodeHistory:
         twin = object.__new__(EpisodeHistory)
         twin.max_episode_steps = self.max_episode_steps
         twin.observations = {key: value.copy() for key, value in self.observations.items()}
         twin.lengths = self.lengths.copy()
+        twin.cache = None if self.cache is None else [tensor.clone() for tensor in self.cache]
         return twin
 
     def start_episodes(self, mask: np.ndarray) -> None:
@@ -51,6 +56,23 @@ class EpisodeHistory:
 
     def as_tensors(self, device: torch.device) -> dict[str, torch.Tensor]:
         return {key: torch.as_tensor(value, device=device) for key, value in self.observations.items()}
+
+    def latest_states(self, backbone: Any, steps: np.ndarray, device: torch.device, incremental: bool = True) -> torch.Tensor:
+        """``h_t`` of the observations appended last (at ``steps``, as :meth:`append` returned), in eval mode.
+
+        :param backbone: A :class:`~sb3_apple.common.torch_layers.Backbone`.
+        :param incremental: One backbone step per call on the cache (O(1) per env step); False recomputes the whole
+            history (O(t)), the reference that the incremental path is tested against.
+        """
+        rows = np.arange(len(steps))
+        if not incremental:
+            return backbone(self.as_tensors(device))[torch.as_tensor(rows), torch.as_tensor(steps)]
+        if self.cache is None:
+            if np.any(steps > 0):
+                raise ValueError("This history has steps from before its cache existed; start it with latest_states().")
+            self.cache = backbone.new_cache(len(steps), self.max_episode_steps + 1, device)
+        latest = {key: torch.as_tensor(value[rows, steps], device=device) for key, value in self.observations.items()}
+        return backbone.step(latest, self.cache, torch.as_tensor(steps, device=device))
 
 
 def batch_observation(observation: dict[str, np.ndarray], single_space: gym.spaces.Dict) -> tuple[dict[str, np.ndarray], bool]:

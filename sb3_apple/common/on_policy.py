@@ -191,7 +191,7 @@ class EpisodicOnPolicyAlgorithm:
     def _act(self, history: EpisodeHistory, steps: np.ndarray, deterministic: bool) -> tuple[np.ndarray, np.ndarray]:
         """Policy actions in [-1, 1] and predictions at the latest step of every episode in ``history``."""
         with torch.no_grad():
-            states = self.policy.backbone(history.as_tensors(self.device))[torch.arange(len(steps)), torch.as_tensor(steps)]
+            states = history.latest_states(self.policy.backbone, steps, self.device)
             actions, _ = self.policy.sample_action(states, deterministic)
             predictions = self.policy.prediction_head(states)
         shape = (len(steps), *self.target_layout.prediction_shape)

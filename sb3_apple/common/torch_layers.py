@@ -283,6 +283,25 @@ class PreLNBlock(nn.Module):
         x = x + self.output_dropout(self.attention_output(attended))
         return x + self.mlp(self.mlp_norm(x))
 
+    def step(self, x: torch.Tensor, keys: torch.Tensor, values: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
+        """The block at one new position per sequence, attending to the cached earlier ones (acting, eval mode).
+
+        :param x: ``(N, width)``, the token at position ``steps[i]`` of sequence ``i``.
+        :param keys: ``(N, heads, T, d)`` cache, updated in place at ``steps``; positions after ``steps`` are ignored.
+        :param values: The same for the values.
+        :param steps: ``(N,)`` positions.
+        """
+        batch, width = x.shape
+        q, k, v = self.qkv(self.attention_norm(x)).reshape(batch, 3, self.num_heads, width // self.num_heads).unbind(1)
+        rows = torch.arange(batch, device=x.device)
+        keys[rows, :, steps], values[rows, :, steps] = k, v
+        scores = (q[:, :, None] * (q.shape[-1] ** -0.5)) @ keys.transpose(-2, -1)  # (N, heads, 1, T)
+        future = torch.arange(keys.shape[2], device=x.device)[None] > steps[:, None]
+        scores = scores.masked_fill(future[:, None, None], float("-inf"))
+        attended = (scores.softmax(dim=-1) @ values).reshape(batch, width)
+        x = x + self.attention_output(attended)
+        return x + self.mlp(self.mlp_norm(x))
+
 
 class CausalTransformer(nn.Module):
     """A causal transformer over the steps of an episode (:class:`PreLNBlock`).
@@ -307,7 +326,7 @@ class CausalTransformer(nn.Module):
         shared_attention_dropout: bool = True,
     ):
         super().__init__()
-        self.model_dim = model_dim
+        self.model_dim, self.num_heads = model_dim, num_heads
         self.input_projection = nn.Linear(input_dim, model_dim)
         self.input_dropout = Dropout(dropout)
         self.blocks = nn.Sequential(
@@ -323,6 +342,20 @@ class CausalTransformer(nn.Module):
         x = self.input_projection(embeddings) * math.sqrt(self.model_dim)
         x = self.input_dropout(x + sinusoidal_encoding(embeddings.shape[1], self.model_dim, embeddings.device))
         return self.blocks(x)
+
+    def new_cache(self, num_sequences: int, max_steps: int, device: torch.device) -> list[torch.Tensor]:
+        """Empty keys and values of every block, ``(N, heads, max_steps, d)`` each, for :meth:`step`."""
+        shape = (num_sequences, self.num_heads, max_steps, self.model_dim // self.num_heads)
+        return [torch.zeros(shape, device=device) for _ in range(2 * len(self.blocks))]
+
+    def step(self, embedding: torch.Tensor, cache: list[torch.Tensor], steps: torch.Tensor) -> torch.Tensor:
+        """``(N, input_dim)`` embeddings at positions ``steps`` -> their states ``(N, model_dim)``, equal to
+        :meth:`forward` over the whole sequences, from the keys and values that earlier calls left in ``cache``."""
+        x = self.input_projection(embedding) * math.sqrt(self.model_dim)
+        x = x + sinusoidal_encoding(cache[0].shape[2], self.model_dim, embedding.device)[steps]
+        for index, block in enumerate(self.blocks):
+            x = block.step(x, cache[2 * index], cache[2 * index + 1], steps)
+        return x
 
 
 class LSTMTemporalModel(nn.Module):
@@ -343,6 +376,20 @@ class LSTMTemporalModel(nn.Module):
 
     def forward(self, embeddings: torch.Tensor) -> torch.Tensor:
         return self.lstm(embeddings)[0]
+
+    def new_cache(self, num_sequences: int, max_steps: int, device: torch.device) -> list[torch.Tensor]:
+        """The LSTM's carry ``(h, c)``, ``(layers, N, hidden)`` each, for :meth:`step`."""
+        shape = (self.lstm.num_layers, num_sequences, self.lstm.hidden_size)
+        return [torch.zeros(shape, device=device), torch.zeros(shape, device=device)]
+
+    def step(self, embedding: torch.Tensor, cache: list[torch.Tensor], steps: torch.Tensor) -> torch.Tensor:
+        """One step of every sequence; a sequence at step 0 starts from a zero carry. ``cache`` is updated."""
+        starting = (steps == 0)[None, :, None]
+        carry = tuple(torch.where(starting, 0.0, state) for state in cache)
+        output, (hidden, cell) = self.lstm(embedding[:, None], carry)
+        cache[0].copy_(hidden)
+        cache[1].copy_(cell)
+        return output[:, 0]
 
 
 class Backbone(nn.Module):
@@ -386,6 +433,20 @@ class Backbone(nn.Module):
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
         """Observation sequences ``(B, T, ...)`` per key -> states ``(B, T, output_dim)``."""
         return self.temporal(self.embedding(self.encoder(observations, batch_dims=2)))
+
+    def new_cache(self, num_sequences: int, max_steps: int, device: torch.device) -> list[torch.Tensor]:
+        """What :meth:`step` keeps of the earlier steps (the transformer's keys and values, the LSTM's carry)."""
+        return self.temporal.new_cache(num_sequences, max_steps, device)
+
+    def step(
+        self, observation: dict[str, torch.Tensor], cache: list[torch.Tensor], steps: torch.Tensor
+    ) -> torch.Tensor:
+        """The state ``h_t`` of one new observation ``(N, ...)`` per sequence, at step ``steps[i]``, without
+        recomputing the earlier steps: acting costs the same at every step. Evaluation mode only (no dropout); equal
+        to ``forward`` over the whole sequences within float tolerance (tested)."""
+        if self.training:
+            raise RuntimeError("Backbone.step is for acting: call it in evaluation mode (set_training_mode(False)).")
+        return self.temporal.step(self.embedding(self.encoder(observation, batch_dims=1)), cache, steps)
 
 
 class QNetwork(nn.Module):
