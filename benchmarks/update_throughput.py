@@ -2,6 +2,11 @@
 
     python benchmarks/update_throughput.py                 # CPU, and CUDA when available
     python benchmarks/update_throughput.py --threads 2 --devices cpu
+    python benchmarks/update_throughput.py --baseline 74e3cc5 --inputs tactile --devices cpu   # side by side
+
+``--baseline REF`` checks the git ref out into a temporary worktree and times it beside the current tree, each
+measurement in a fresh process (the package imported from that tree through ``PYTHONPATH``), alternating
+baseline, current, baseline, current, and prints both and their ratio: a speed-up measured in one run on one machine.
 
 "updates/s" counts critic updates (one per unit of UTD), each followed on average by one actor/prediction/
 temperature step (two after every second critic update), as the authors' code counts them. Inputs:
@@ -16,7 +21,14 @@ temperature step (two after every second critic update), as the authors' code co
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
+
 import torch
 
 import apple_envs  # noqa: F401  (registers the ids)
@@ -61,6 +73,45 @@ def env_steps_per_second(algorithm: type, kind: str, device: str, steps: int) ->
     return steps / (time.perf_counter() - start), final_utd
 
 
+REPOSITORY = Path(__file__).resolve().parents[1]
+
+
+def measure_in_tree(tree: Path, args: argparse.Namespace, name: str, kind: str, device: str) -> dict:
+    """One measurement in a new process that imports sb3_apple and apple_envs from ``tree``."""
+    command = [sys.executable, __file__, "--worker", "--devices", device, "--algorithms", name, "--inputs", kind,
+               "--threads", str(args.threads), "--seconds", str(args.seconds), "--env-steps", str(args.env_steps)]
+    environment = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": str(args.threads)}
+    output = subprocess.run(command, env=environment, cwd=tree, capture_output=True, text=True, check=True).stdout
+    return json.loads(output.strip().splitlines()[-1])
+
+
+def compare_with_baseline(args: argparse.Namespace) -> None:
+    with tempfile.TemporaryDirectory() as folder:
+        baseline = Path(folder) / "baseline"
+        subprocess.run(["git", "-C", str(REPOSITORY), "worktree", "add", "--detach", str(baseline), args.baseline],
+                       check=True, capture_output=True)
+        try:
+            print(f"baseline {args.baseline} against the current tree, {args.threads} CPU threads, {args.repeats} "
+                  f"alternating repeats")
+            print(f"{'algorithm':<10} {'input':<8} {'device':<6} {'baseline updates/s':>19} {'current updates/s':>18} "
+                  f"{'ratio':>6}")
+            for device in args.devices:
+                for name in args.algorithms:
+                    for kind in args.inputs:
+                        rates: dict[str, list[float]] = {"baseline": [], "current": []}
+                        for _ in range(args.repeats):
+                            for label, tree in (("baseline", baseline), ("current", REPOSITORY)):
+                                result = measure_in_tree(tree, args, name, kind, device)
+                                if not Path(result["package"]).resolve().is_relative_to(tree.resolve()):
+                                    raise RuntimeError(f"{label} imported sb3_apple from {result['package']}")
+                                rates[label].append(result["updates_per_s"])
+                        old, new = max(rates["baseline"]), max(rates["current"])
+                        print(f"{name:<10} {kind:<8} {device:<6} {old:>19.1f} {new:>18.1f} {new / old:>5.2f}x "
+                              f"(all: {rates})", flush=True)
+        finally:
+            subprocess.run(["git", "-C", str(REPOSITORY), "worktree", "remove", "--force", str(baseline)], check=False)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--devices", nargs="+", default=["cpu", "cuda"] if torch.cuda.is_available() else ["cpu"])
@@ -69,8 +120,20 @@ def main() -> None:
     parser.add_argument("--env-steps", type=int, default=400, help="env steps of the learn() benchmark")
     parser.add_argument("--algorithms", nargs="+", default=list(ALGORITHMS), choices=list(ALGORITHMS))
     parser.add_argument("--inputs", nargs="+", default=["glimpse", "tactile"], choices=["glimpse", "tactile"])
+    parser.add_argument("--baseline", default=None, help="a git ref to time side by side with the current tree")
+    parser.add_argument("--repeats", type=int, default=2, help="alternating measurements per side (--baseline)")
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.baseline is not None:
+        compare_with_baseline(args)
+        return
+    if args.worker:  # one update measurement, as JSON, for compare_with_baseline
+        rate, _, _ = updates_per_second(ALGORITHMS[args.algorithms[0]], args.inputs[0], args.devices[0], args.seconds)
+        import sb3_apple
+
+        print(json.dumps({"updates_per_s": rate, "package": sb3_apple.__file__}))
+        return
     print(f"torch {torch.__version__}, {args.threads} CPU threads")
     print(f"{'algorithm':<10} {'input':<8} {'device':<6} {'batch':>9} {'updates/s':>10} {'env steps/s':>12} "
           f"{'(UTD)':>6} {'B/transition':>13}")
