@@ -98,6 +98,30 @@ def test_attention_with_dropout_is_the_fused_attention_when_nothing_drops(causal
     torch.testing.assert_close(written_out, fused)
 
 
+@pytest.mark.parametrize("causal", [False, True])
+@pytest.mark.parametrize("shared", [True, False])
+def test_cpu_attention_and_its_backward_equal_the_textbook_formula(causal, shared):
+    # The CPU path holds the weights keys-first and writes its backward out; both must be softmax(q k^T / sqrt d)
+    # with the same dropout masks, and its exact gradient.
+    from sb3_apple.common.torch_layers import _keep_mask
+
+    steps, dims = 7, 8
+    q, k, v = torch.randn(3, 5, 4, steps, dims, dtype=torch.float64, requires_grad=True).unbind(0)
+    torch.manual_seed(1)
+    out = attention(q, k, v, dropout_p=0.3, causal=causal, shared_dropout=shared)
+    torch.manual_seed(1)
+    keep = _keep_mask((steps, steps) if shared else (20, steps, steps), 0.3, q.device)
+    keep = keep.reshape((steps, steps) if shared else (5, 4, steps, steps))
+    scores = q @ k.transpose(-2, -1) / dims**0.5
+    if causal:
+        scores = scores.masked_fill(torch.ones(steps, steps, dtype=torch.bool).triu(1), float("-inf"))
+    expected = (scores.softmax(-1) * keep) @ v
+    torch.testing.assert_close(out, expected)
+    grad = torch.randn_like(out)
+    for ours, textbook in zip(torch.autograd.grad(out, (q, k, v), grad), torch.autograd.grad(expected, (q, k, v), grad)):
+        torch.testing.assert_close(ours, textbook)
+
+
 def test_training_pass_after_an_inference_mode_pass_backpropagates():
     # The positional encoding and the causal mask are cached on first use, which must not pin them as inference tensors.
     observation_space = gym.make("CircleSquare-v0").observation_space

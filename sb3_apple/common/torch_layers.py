@@ -73,31 +73,70 @@ class Dropout(nn.Dropout):
 
 
 @functools.lru_cache(maxsize=64)
-def _future_mask(steps: int, device: torch.device) -> torch.Tensor:
-    """True above the diagonal: the positions that a causal query must not attend to (never modify the result)."""
-    with torch.inference_mode(False):  # masked_fill saves the mask for backward, which an inference tensor cannot be
-        return torch.ones(steps, steps, dtype=torch.bool, device=device).triu(1)
+def _future_keys(steps: int, device: torch.device) -> torch.Tensor:
+    """``(keys, queries)``: True where a key comes after its query, which a causal query must not attend to (never
+    modify the result)."""
+    with torch.inference_mode(False):  # cached: a cached inference tensor could not be used by autograd later
+        return torch.ones(steps, steps, dtype=torch.bool, device=device).tril(-1)
+
+
+class _KeysFirstAttention(torch.autograd.Function):
+    """Attention with dropout on the weights, on ``(N, T, d)`` queries, keys and values, for the CPU.
+
+    The weights are held keys-first, ``(N, keys, queries)``: torch's CPU softmax over a short last dimension (17 keys
+    in the ViT) barely vectorizes, and over the keys-first dimension it runs on contiguous query vectors instead.
+    The backward pass is written out on contiguous 3-D operands, since autograd's bmm backward on the head-split views
+    of a block fell back to one copy per matrix. Together these made a ViT block's attention about 1.8x faster
+    (benchmarks/RESULTS.md).
+    """
+
+    @staticmethod
+    def forward(ctx, q, k, v, keep_t, causal, scale):  # type: ignore[override]
+        scores_t = torch.bmm(k, q.transpose(1, 2)).mul_(scale)
+        if causal:
+            scores_t.masked_fill_(_future_keys(q.shape[1], q.device), float("-inf"))
+        weights_t = scores_t.softmax(dim=1)
+        kept_t = weights_t if keep_t is None else weights_t * keep_t
+        ctx.save_for_backward(q, k, v, weights_t, kept_t, keep_t)
+        ctx.scale = scale
+        return torch.bmm(kept_t.transpose(1, 2), v)
+
+    @staticmethod
+    def backward(ctx, grad):  # type: ignore[override]
+        q, k, v, weights_t, kept_t, keep_t = ctx.saved_tensors
+        grad = grad.contiguous()
+        grad_weights_t = torch.bmm(v, grad.transpose(1, 2))
+        if keep_t is not None:
+            grad_weights_t.mul_(keep_t)
+        grad_scores_t = torch._softmax_backward_data(grad_weights_t, weights_t, 1, weights_t.dtype).mul_(ctx.scale)
+        grad_q = torch.bmm(grad_scores_t.transpose(1, 2), k)
+        grad_k = torch.bmm(grad_scores_t, q)
+        grad_v = torch.bmm(kept_t, grad)
+        return grad_q, grad_k, grad_v, None, None, None
 
 
 def attention(
     q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout_p: float, causal: bool, shared_dropout: bool = True
 ) -> torch.Tensor:
-    """Multi-head attention ``(B, heads, T, d)``, dropout on the attention weights.
+    """Multi-head attention on ``(..., T, d)`` (leading dimensions: batch and heads), dropout on the weights.
 
     With ``shared_dropout`` (the authors' code: Flax's ``broadcast_dropout=True``), one ``(T, T)`` keep mask serves
-    every batch entry and head; otherwise each weight has its own. ``scaled_dot_product_attention`` is torch's fused
-    kernel; it cannot share masks, and with dropout on the CPU it falls back to its unfused math path with torch's
-    slow Bernoulli masks, so that path is written out here with :func:`dropout` instead.
+    every batch entry and head; otherwise each weight has its own. On other devices ``scaled_dot_product_attention``
+    (torch's fused kernel) runs wherever it can, which is whenever no mask is shared; the CPU runs
+    :class:`_KeysFirstAttention`, faster there than torch's unfused path (which SDPA takes with dropout on the CPU).
     """
-    if dropout_p == 0.0 or (q.device.type != "cpu" and not shared_dropout):
+    use_fused = q.device.type != "cpu" and (dropout_p == 0.0 or not shared_dropout)
+    if use_fused:
         return nn.functional.scaled_dot_product_attention(q, k, v, dropout_p=dropout_p, is_causal=causal)
-    scores = (q * (q.shape[-1] ** -0.5)) @ k.transpose(-2, -1)
-    if causal:
-        scores = scores.masked_fill(_future_mask(q.shape[-2], q.device), float("-inf"))
-    weights = scores.softmax(dim=-1)
-    if shared_dropout:
-        return (weights * _keep_mask(weights.shape[-2:], dropout_p, q.device)) @ v
-    return dropout(weights, dropout_p, training=True) @ v
+    *leading, steps, dims = q.shape
+    q, k, v = (x.reshape(-1, steps, x.shape[-1]) for x in (q, k, v))
+    keep_t = None
+    if dropout_p > 0.0:
+        # Drawn queries-first and transposed: the same masks as the textbook (queries, keys) layout draws.
+        keep_t = _keep_mask((steps, steps) if shared_dropout else (len(q), steps, steps), dropout_p, q.device)
+        keep_t = keep_t.transpose(-2, -1)
+    out = _KeysFirstAttention.apply(q, k, v, keep_t, causal, dims**-0.5)
+    return out.reshape(*leading, steps, v.shape[-1])
 
 
 def variance_scaling_(tensor: torch.Tensor, scale: float, fan_in: int) -> torch.Tensor:
@@ -271,15 +310,18 @@ class PreLNBlock(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         batch, steps, width = x.shape
+        head_dim = width // self.num_heads
+        # One copy into (3, batch * heads, steps, head_dim): every attention operand is then a contiguous 3-D tensor.
         q, k, v = (
             self.qkv(self.attention_norm(x))
-            .reshape(batch, steps, 3, self.num_heads, width // self.num_heads)
+            .reshape(batch, steps, 3, self.num_heads, head_dim)
             .permute(2, 0, 3, 1, 4)
+            .reshape(3, batch * self.num_heads, steps, head_dim)
         )
         attended = attention(
             q, k, v, self.dropout if self.training else 0.0, self.causal, self.shared_attention_dropout
         )
-        attended = attended.transpose(1, 2).reshape(batch, steps, width)
+        attended = attended.view(batch, self.num_heads, steps, head_dim).transpose(1, 2).reshape(batch, steps, width)
         x = x + self.output_dropout(self.attention_output(attended))
         return x + self.mlp(self.mlp_norm(x))
 
