@@ -35,7 +35,7 @@ def masked_pendulum() -> gym.Env:
 
 def run_apple_sac(steps: int, seed: int, episodes: int, batch_size: int, learning_starts: int) -> float:
     model = AppleSAC(ActivePerceptionWrapper(masked_pendulum()), seed=seed, batch_size=batch_size,
-                     learning_starts=learning_starts, initial_utd=1.0, final_utd=1.0)
+                     learning_starts=learning_starts, initial_utd=1.0, final_utd=1.0, torch_threads=torch.get_num_threads())
     model.learn(steps)
     env = make_active_perception_vec_env(ActivePerceptionWrapper(masked_pendulum()))
     return evaluate_active_perception(model, env, episodes)["return"]

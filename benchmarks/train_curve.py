@@ -18,7 +18,6 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-import torch
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from apple_envs.registration import sparse_id
@@ -147,7 +146,6 @@ def _train_run(
     overrides: dict[str, Any] | None,
     threads: int,
 ) -> Path:
-    torch.set_num_threads(threads)
     algorithm, method_kwargs, env_variant, evaluate_on_variant = METHODS[method]
     train_env = env_variant(env_id) if env_variant else env_id
     eval_env = train_env if evaluate_on_variant else env_id
@@ -171,6 +169,7 @@ def _train_run(
             **(overrides or {}),
         )
         reset = True
+    model.torch_threads = threads  # learn() sets it
     callbacks = [
         CurveCallback(eval_env, eval_every, eval_episodes, log_path=curve),
         # On-policy methods keep no buffer between rollouts; a resumed run starts a fresh rollout.

@@ -43,6 +43,7 @@ def make_env(kind: str) -> str:
 
 def updates_per_second(algorithm: type, kind: str, device: str, seconds: float) -> tuple[float, int, float]:
     model = algorithm(make_env(kind), learning_starts=160, device=device, seed=0, buffer_size=20_000)
+    model.torch_threads = torch.get_num_threads()  # learn() would set its default (an older tree ignores it)
     model.learn(256)
     batch = model.replay_buffer.sample(model.batch_size)
     model.policy.set_training_mode(True)
@@ -67,6 +68,7 @@ def env_steps_per_second(algorithm: type, kind: str, device: str, steps: int) ->
     model = algorithm(
         make_env(kind), learning_starts=160, initial_utd=final_utd, device=device, seed=0, buffer_size=20_000
     )
+    model.torch_threads = torch.get_num_threads()
     model.learn(160)  # fill the buffer past learning_starts
     start = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)

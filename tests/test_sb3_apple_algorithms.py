@@ -317,3 +317,19 @@ def test_pure_rl_learns_the_prediction_from_the_reward_only(algorithm, tmp_path)
     assert np.all(np.abs(action["prediction"]) <= 10.0)
     model.save(tmp_path / "pure")
     assert algorithm.load(tmp_path / "pure").pure_rl
+
+
+def test_learn_sets_the_documented_cpu_thread_count_and_none_leaves_it():
+    previous = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        model = AppleCrossQ("CircleSquare-v0", n_envs=1, seed=0, learning_starts=10_000, device="cpu")
+        model.learn(20)
+        assert torch.get_num_threads() == 1  # the default
+        torch.set_num_threads(2)
+        AppleCrossQ("CircleSquare-v0", n_envs=1, seed=0, learning_starts=10_000, device="cpu", torch_threads=None).learn(20)
+        assert torch.get_num_threads() == 2
+        with pytest.raises(ValueError, match="torch_threads"):
+            AppleCrossQ("CircleSquare-v0", n_envs=1, torch_threads=0)
+    finally:
+        torch.set_num_threads(previous)

@@ -82,6 +82,7 @@ class AppleAlgorithm:
         verbose: int = 0,
         seed: int | None = None,
         device: torch.device | str = "auto",
+        torch_threads: int | None = 1,
         _init_setup_model: bool = True,
         policy: Any = None,  # given by SB3's load(); the policy class is fixed
         **preset_overrides: Any,
@@ -90,6 +91,9 @@ class AppleAlgorithm:
         self._init_apple_state(preset, backbone, schedule_horizon, transformer_kwargs, vit_kwargs)
         self.buffer_size_override = buffer_size
         self.count_reset_steps = count_reset_steps
+        if torch_threads is not None and torch_threads < 1:
+            raise ValueError(f"torch_threads must be a positive thread count or None, got {torch_threads}.")
+        self.torch_threads = torch_threads
         self.pure_rl = pure_rl
         super().__init__(
             policy=self.apple_policy_class,
@@ -226,6 +230,7 @@ class AppleAlgorithm:
             self.schedule_horizon = int(total_timesteps) + (0 if reset_num_timesteps else self.num_timesteps)
         if self.replay_buffer is None:
             self.replay_buffer = self._make_replay_buffer()
+        apply_torch_threads(self.torch_threads, self.device)
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
@@ -537,6 +542,12 @@ class AppleAlgorithm:
                 f"set_env() an env with {self.replay_buffer.n_envs} sub-envs first."
             )
         self.replay_buffer.device = self.device
+
+
+def apply_torch_threads(threads: int | None, device: torch.device) -> None:
+    """``torch.set_num_threads(threads)`` when learning on the CPU (see ``torch_threads``)."""
+    if threads is not None and device.type == "cpu" and torch.get_num_threads() != threads:
+        torch.set_num_threads(threads)
 
 
 def save_atomically(save: Any, path: str | os.PathLike, **kwargs: Any) -> None:

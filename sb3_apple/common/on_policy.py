@@ -26,6 +26,7 @@ from torch import nn
 from sb3_apple.common.algorithm import (
     EPISODE_STATS_WINDOW,
     NonFiniteLossError,
+    apply_torch_threads,
     masked_mean,
     record_episode_metrics,
     save_atomically,
@@ -148,10 +149,17 @@ class EpisodicOnPolicyAlgorithm:
     Subclasses set ``observe_actions`` (feed ``a_{t-1}`` to the backbone as ``previous_action``, as HAM does) and
     implement ``train()``. Env steps count the autoreset step of every episode, as the off-policy algorithms and the
     authors' code do (docs/fidelity.md, row 9); set ``count_reset_steps = False`` on a model to count transitions.
+    ``torch_threads`` is torch's CPU thread count while it learns, 1 by default as for the off-policy algorithms
+    (see their ``torch_threads``); set it on a model to change it, or to ``None`` to leave torch's setting alone.
     """
 
     observe_actions: bool = False
     count_reset_steps: bool = True
+    torch_threads: int | None = 1
+
+    def learn(self, *args: Any, **kwargs: Any) -> Any:
+        apply_torch_threads(self.torch_threads, self.device)
+        return super().learn(*args, **kwargs)
 
     @staticmethod
     def _adapt_env(env: Any, n_envs: int, env_kwargs: dict[str, Any] | None) -> ActivePerceptionVecEnv | None:
