@@ -67,17 +67,6 @@ class CurveCallback(AppleEvalCallback):
         super()._append_csv(step, {**results, **train_columns})
 
 
-def truncate_curve(path: Path, last_step: int) -> None:
-    """Drop the rows after ``last_step`` (written after the checkpoint a resumed run starts from), atomically."""
-    if not path.exists():
-        return
-    lines = path.read_text().splitlines()
-    kept = lines[:1] + [line for line in lines[1:] if int(float(line.split(",", 1)[0])) <= last_step]
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_text("\n".join(kept) + "\n")
-    os.replace(temporary, path)
-
-
 @contextmanager
 def run_lock(out: Path) -> Iterator[None]:
     """Hold ``<out>/lock`` while a process trains the run, so that a second sweep on the same folder stops with a
@@ -157,7 +146,6 @@ def _train_run(
         model.set_env(make_active_perception_vec_env(train_env, model.n_envs))
         if isinstance(model, OffPolicyAlgorithm):
             model.load_replay_buffer(checkpoint.with_name("checkpoint_replay_buffer.pkl"))
-        truncate_curve(curve, model.num_timesteps)
         reset = False
     else:
         model = algorithm(

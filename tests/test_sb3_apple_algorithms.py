@@ -333,3 +333,32 @@ def test_learn_sets_the_documented_cpu_thread_count_and_none_leaves_it():
             AppleCrossQ("CircleSquare-v0", n_envs=1, torch_threads=0)
     finally:
         torch.set_num_threads(previous)
+
+
+def test_evaluations_are_seeded_from_the_run_seed_and_leave_the_training_rng_alone():
+    from stable_baselines3.common.logger import configure
+
+    model = AppleCrossQ("CircleSquare-v0", n_envs=1, seed=3, learning_starts=10_000)
+    model.set_logger(configure(None, []))
+    first = AppleEvalCallback("CircleSquare-v0", num_episodes=4, n_envs=2)
+    second = AppleEvalCallback("CircleSquare-v0", num_episodes=4, n_envs=2)
+    for callback in (first, second):
+        callback.init_callback(model)
+    rng_before = torch.random.get_rng_state()
+    results = first.evaluate()
+    assert torch.equal(torch.random.get_rng_state(), rng_before)
+    assert second.evaluate() == results  # another callback, same seed and step: the same episodes and actions
+    model.num_timesteps += 1
+    assert first.evaluate() != results  # a later evaluation draws other episodes
+
+
+def test_evaluation_csv_is_cut_to_the_step_the_run_starts_from(tmp_path):
+    log = tmp_path / "eval.csv"
+    log.write_text("step,accuracy_final\n100,0.5\n200,0.6\n300,0.7\n")
+    model = AppleCrossQ("CircleSquare-v0", n_envs=1, seed=0)
+    model.num_timesteps = 200  # resumed from a checkpoint at step 200: the row at 300 came after it
+    AppleEvalCallback("CircleSquare-v0", n_envs=1, log_path=log).init_callback(model)
+    assert log.read_text() == "step,accuracy_final\n100,0.5\n200,0.6\n"
+    model.num_timesteps = 0  # a run started afresh in the same folder
+    AppleEvalCallback("CircleSquare-v0", n_envs=1, log_path=log).init_callback(model)
+    assert log.read_text() == "step,accuracy_final\n"

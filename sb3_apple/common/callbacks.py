@@ -8,6 +8,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import save_to_pkl
 
@@ -25,16 +26,28 @@ def evaluation_env_id(env_id: str) -> str:
 
 
 def evaluate_active_perception(
-    model: Any, env: ActivePerceptionVecEnv, num_episodes: int, deterministic: bool = False
+    model: Any, env: ActivePerceptionVecEnv, num_episodes: int, deterministic: bool = False, seed: int | None = None
 ) -> dict[str, float]:
     """Run ``num_episodes`` whole episodes and summarize their prediction metrics.
 
     The policy acts without dropout and with running normalization statistics; by default it samples its actions, as
     the authors' evaluation does (their curves are measured so); ``deterministic=True`` takes the mean action instead.
+    With a ``seed``, the envs are reset with it and the actions are sampled from a torch generator state of their own
+    seeded with it, so that the evaluation repeats exactly and leaves the training's random streams untouched.
 
     :return: ``<metric>_final``, ``<metric>_avg`` and ``<metric>_glance_<k>`` per metric, plus ``return`` (the
         env's reward, loss included) and ``base_return`` (the base reward only, e.g. HideAndSeek's score).
     """
+    if seed is None:
+        return _run_evaluation(model, env, num_episodes, deterministic)
+    env.seed(seed)
+    devices = [model.device] if model.device.type == "cuda" else []
+    with torch.random.fork_rng(devices=devices):
+        torch.manual_seed(seed)
+        return _run_evaluation(model, env, num_episodes, deterministic)
+
+
+def _run_evaluation(model: Any, env: ActivePerceptionVecEnv, num_episodes: int, deterministic: bool) -> dict[str, float]:
     episodes: list[dict[str, np.ndarray]] = []
     returns: list[float] = []
     base_returns: list[float] = []
@@ -67,6 +80,8 @@ class AppleEvalCallback(BaseCallback):
     :param n_envs: Parallel evaluation envs when ``eval_env`` is an id.
     :param deterministic: Act with the mean action; the default samples actions, the authors' evaluation protocol.
     :param log_path: Optional CSV file that receives one row per evaluation.
+    :param seed: Seeds each evaluation (envs and action sampling) from this and the env step, so that same-seed runs
+        evaluate alike; default: the model's seed (an unseeded model evaluates unseeded).
     """
 
     def __init__(
@@ -77,6 +92,7 @@ class AppleEvalCallback(BaseCallback):
         n_envs: int = 16,
         deterministic: bool = False,
         log_path: str | os.PathLike | None = None,
+        seed: int | None = None,
         verbose: int = 0,
     ):
         super().__init__(verbose)
@@ -86,8 +102,15 @@ class AppleEvalCallback(BaseCallback):
         self.num_episodes = num_episodes
         self.deterministic = deterministic
         self.log_path = Path(log_path) if log_path else None
+        self.seed = seed
         self.last_results: dict[str, float] = {}
         self._next_eval: int | None = None
+
+    def _init_callback(self) -> None:
+        # A resumed run starts at its checkpoint's step: rows written after it (or any, for a run started afresh in
+        # the same folder) would be repeated.
+        if self.log_path is not None:
+            truncate_csv(self.log_path, self.model.num_timesteps)
 
     def _on_step(self) -> bool:
         if self._next_eval is None:
@@ -98,7 +121,14 @@ class AppleEvalCallback(BaseCallback):
         return True
 
     def evaluate(self) -> dict[str, float]:
-        self.last_results = evaluate_active_perception(self.model, self.eval_env, self.num_episodes, self.deterministic)
+        run_seed = self.model.seed if self.seed is None else self.seed
+        # One seed per (run seed, env step): every evaluation differs from the others, and repeats across runs.
+        seed = None
+        if run_seed is not None:
+            seed = int(np.random.SeedSequence([run_seed, self.model.num_timesteps]).generate_state(1)[0])
+        self.last_results = evaluate_active_perception(
+            self.model, self.eval_env, self.num_episodes, self.deterministic, seed
+        )
         for name, value in self.last_results.items():
             if "_glance_" not in name or name.startswith(("accuracy", "correct_label_prob", "error")):
                 self.logger.record(f"eval/{name}", value)
@@ -118,6 +148,17 @@ class AppleEvalCallback(BaseCallback):
             file.write(",".join([str(step), *(f"{v:.6g}" for v in results.values())]) + "\n")
             file.flush()
             os.fsync(file.fileno())
+
+
+def truncate_csv(path: Path, last_step: int) -> None:
+    """Drop the rows of a CSV whose first column (the env step) is after ``last_step``, atomically."""
+    if not path.exists():
+        return
+    lines = path.read_text().splitlines()
+    kept = lines[:1] + [line for line in lines[1:] if line and int(float(line.split(",", 1)[0])) <= last_step]
+    temporary = path.with_name(path.name + ".tmp")
+    temporary.write_text("\n".join(kept) + "\n")
+    os.replace(temporary, path)
 
 
 class AtomicCheckpointCallback(BaseCallback):
