@@ -236,6 +236,32 @@ def test_idx_loader_errors_name_the_file_and_the_format(mnist_dir):
         obj.mnist_idx_digits(mnist_dir, "train")
 
 
+def test_idx_loader_refuses_labels_outside_the_digits_blank_images_and_huge_headers(mnist_dir):
+    images_name, labels_name = obj.MNIST_FILES["test"]
+    labels_path = mnist_dir / labels_name
+    for bad in (200, 10):
+        write_idx(labels_path, np.array([0, 1, bad, 3]))
+        with pytest.raises(ValueError, match=rf"{labels_name} holds labels outside the digits 0..9 \(e.g. {bad} at index 2"):
+            obj.mnist_idx_digits(mnist_dir, "test")
+    signed = struct.pack(">BBBB", 0, 0, 0x09, 1) + struct.pack(">I", 4) + np.array([0, -1, 2, 3], np.int8).tobytes()
+    labels_path.write_bytes(signed)  # -1 would index class 9
+    with pytest.raises(ValueError, match="outside the digits 0..9 \\(e.g. -1 at index 1"):
+        obj.mnist_idx_digits(mnist_dir, "test")
+    floats = struct.pack(">BBBB", 0, 0, 0x0D, 1) + struct.pack(">I", 4) + np.array([0, 1.5, 2, 3], ">f4").tobytes()
+    labels_path.write_bytes(floats)
+    with pytest.raises(ValueError, match="float32 labels"):
+        obj.mnist_idx_digits(mnist_dir, "test")
+    write_idx(labels_path, np.arange(4))
+    write_idx(mnist_dir / images_name, np.zeros((4, 28, 28)))
+    with pytest.raises(ValueError, match="4 blank images"):
+        obj.mnist_idx_digits(mnist_dir, "test")
+    # 2^31 x 2^31 x 4 = 2^64 elements, 0 in int64 arithmetic: the size check must not wrap around and pass.
+    huge = struct.pack(">BBBB", 0, 0, 0x08, 3) + struct.pack(">3I", 2**31, 2**31, 4)
+    (mnist_dir / images_name).write_bytes(huge)
+    with pytest.raises(ValueError, match="truncated or corrupt"):
+        obj.read_idx(mnist_dir / images_name)
+
+
 def test_mesh_folder_loader_feeds_the_same_pipeline(tmp_path):
     for name, mesh in (("box", trimesh.creation.box((30, 20, 5))), ("disc", trimesh.creation.cylinder(12, 5))):
         (tmp_path / name).mkdir()

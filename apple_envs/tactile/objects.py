@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import gzip
 import hashlib
+import math
 import os
 import struct
 import zipfile
@@ -356,7 +357,7 @@ def read_idx(path: str | os.PathLike) -> np.ndarray:
     if len(data) < header:
         raise ValueError(f"{path} is truncated in its header ({expected}).")
     shape = struct.unpack(f">{dims}I", data[4:header])
-    count = int(np.prod(shape)) if dims else 0
+    count = math.prod(shape) if dims else 0  # Python's int: exact for any header
     if len(data) != header + count * dtype.itemsize:
         raise ValueError(
             f"{path} holds {len(data) - header} data bytes, but its header announces shape {shape} of {dtype} "
@@ -387,6 +388,20 @@ def mnist_idx_digits(folder: str | os.PathLike, split: str) -> tuple[np.ndarray,
         raise ValueError(f"{image_path} must hold images of shape (n, rows, cols), got {images.shape}.")
     if labels.shape != (len(images),):
         raise ValueError(f"{label_path} holds {labels.shape} labels for the {len(images)} images of {image_path}.")
+    if not np.issubdtype(labels.dtype, np.integer):
+        raise ValueError(f"{label_path} holds {labels.dtype} labels; MNIST's are unsigned bytes (IDX type 0x08).")
+    outside = np.flatnonzero((labels < 0) | (labels > 9))
+    if len(outside):
+        raise ValueError(
+            f"{label_path} holds labels outside the digits 0..9 (e.g. {labels[outside[0]]} at index {outside[0]}, "
+            f"{len(outside)} in all); the file is not MNIST's or is corrupt."
+        )
+    blank = np.flatnonzero(images.reshape(len(images), -1).max(axis=1) <= 0)
+    if len(blank):
+        raise ValueError(
+            f"{image_path} holds {len(blank)} blank images (all pixels 0, first at index {blank[0]}): there is no "
+            "stroke to turn into an object; the file is corrupt or not MNIST's."
+        )
     return images.astype(np.float32), labels.astype(np.int64)
 
 
