@@ -129,11 +129,26 @@ class BaseActivePerceptionEnv(ProtocolSpaces, gym.Env, ABC):
     loss_fn: LossFn
 
 
-def _prediction_info(
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def score_prediction(
     loss_fn: LossFn, prediction: Any, target: Any, batch_shape: tuple[int, ...]
 ) -> tuple[np.ndarray, dict[str, Any]]:
-    """The loss of a prediction and the ``info["prediction"]`` entry that reports it."""
+    """The loss of a prediction and the ``info["prediction"]`` entry that reports it.
+
+    A loss too large for a float32 reward (a squared error of a prediction near 1e20, or larger) raises
+    ``ValueError`` instead of becoming an infinite reward: no learner recovers from one, and finite predictions that
+    large only come from a diverged predictor.
+    """
     loss, metrics = loss_fn.numpy_loss_and_metrics(prediction, target, batch_shape)
+    if not np.all(np.abs(np.asarray(loss, dtype=np.float64)) <= FLOAT32_MAX):
+        worst = float(np.max(np.abs(np.asarray(prediction, dtype=np.float64)))) if np.size(prediction) else 0.0
+        raise ValueError(
+            f"The prediction (largest magnitude {worst:.3g}) gives a loss of {np.max(loss):.3g}, beyond what a "
+            f"float32 reward can hold ({FLOAT32_MAX:.3g}); the predictor has diverged. Check its learning rate or "
+            "bound its output."
+        )
     return loss, {"target": target, "loss": loss, "metrics": metrics}
 
 
@@ -157,7 +172,7 @@ class ActivePerceptionEnv(BaseActivePerceptionEnv, ABC):
     def step(self, action: dict[str, Any]) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
         inner_action, prediction = validate_action(action, self.action_space)
         observation, base_reward, terminated, truncated, info, target = self._step(inner_action, prediction)
-        loss, info["prediction"] = _prediction_info(self.loss_fn, prediction, target, ())
+        loss, info["prediction"] = score_prediction(self.loss_fn, prediction, target, ())
         info["base_reward"] = float(base_reward)
         return observation, float(base_reward - loss), terminated, truncated, info
 
@@ -277,7 +292,7 @@ class ActivePerceptionVectorEnv(VectorProtocolSpaces, gym.vector.VectorEnv, ABC)
         target = self._prediction_target()
         resetting = self._needs_reset.copy()
         base_reward, terminated, truncated = self._advance(inner_action, prediction, ~resetting)
-        loss, prediction_info = _prediction_info(self.loss_fn, prediction, target, (self.num_envs,))
+        loss, prediction_info = score_prediction(self.loss_fn, prediction, target, (self.num_envs,))
         if resetting.any():
             # NEXT_STEP autoreset: this step only starts the next episode, so it earns nothing.
             base_reward = np.where(resetting, 0.0, base_reward)

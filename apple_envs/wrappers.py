@@ -15,6 +15,7 @@ from apple_envs.core import (
     ProtocolSpaces,
     VectorProtocolSpaces,
     empty_prediction_space,
+    score_prediction,
     validate_action,
 )
 from apple_envs.losses import LossFn, WeightedLoss, ZeroLoss
@@ -127,6 +128,6 @@ class ActivePerceptionWrapper(ProtocolSpaces, gym.Wrapper, gym.utils.RecordConst
         target = self._target()  # the label of the step the prediction was made in
         observation, base_reward, terminated, truncated, info = self.env.step(inner_action)
         self._time_step += 1
-        loss, metrics = self.loss_fn.numpy_loss_and_metrics(prediction, target)
-        info = {**info, "base_reward": float(base_reward), "prediction": {"target": target, "loss": loss, "metrics": metrics}}
+        loss, prediction_info = score_prediction(self.loss_fn, prediction, target, ())
+        info = {**info, "base_reward": float(base_reward), "prediction": prediction_info}
         return self._observation(observation), float(base_reward - loss), terminated, truncated, info

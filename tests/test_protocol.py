@@ -178,6 +178,19 @@ def test_bad_input_raises_value_error_naming_the_key(key, value, message):
         gym.make("CircleSquare-v0").unwrapped.step(np.zeros(2))
 
 
+@pytest.mark.parametrize("env_id", ["TactileMNISTVolume-v0", "Toolbox-v0"])
+def test_a_finite_prediction_whose_loss_overflows_a_float32_reward_is_refused(env_id):
+    env = gym.make_vec(env_id, num_envs=1)
+    env.reset(seed=0)
+    action = env.action_space.sample()
+    action["prediction"] = np.full_like(action["prediction"], 1e10)  # a squared error of 1e20: a finite reward
+    _, reward, *_ = env.step(action)
+    assert np.isfinite(reward).all()
+    action["prediction"] = np.full_like(action["prediction"], 1e30)
+    with pytest.raises(ValueError, match="beyond what a float32 reward can hold.*diverged"):
+        env.step(action)
+
+
 def test_out_of_range_action_is_clipped():
     env = gym.make("CircleSquare-v0").unwrapped
     observation, _ = env.reset(seed=0)
