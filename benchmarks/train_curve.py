@@ -4,8 +4,8 @@
         --seed 0 --out runs/circle_square_crossq_s0
 
 Writes ``<out>/curve.csv`` (one row per evaluation: the evaluation metrics on the ``-test`` env when one exists, and
-``train_*``, the same metrics over the last 100 training episodes), ``<out>/checkpoint.zip`` with its replay buffer
-(off-policy methods), TensorBoard logs under ``<out>/tb``, and ``<out>/done`` when the run has reached ``--steps``.
+``train_*``, the same metrics over the last 100 training episodes), the checkpoint ``<out>/checkpoint.json`` and the
+model and replay buffer (off-policy methods) that it names, TensorBoard logs under ``<out>/tb``, and ``<out>/done`` when the run has reached ``--steps``.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from apple_envs.registration import sparse_id
 from sb3_apple import HAM, AppleCrossQ, AppleGrid, ApplePPO, AppleRND, AppleSAC
 from sb3_apple.common.algorithm import summarize_episode_metrics
-from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback
+from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback, load_checkpoint
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 
 def no_prediction_id(env_id: str) -> str:
@@ -141,11 +141,9 @@ def _train_run(
     curve, checkpoint = out / "curve.csv", out / "checkpoint"
     if (out / "done").exists():
         return curve
-    if checkpoint.with_suffix(".zip").exists():
-        model = algorithm.load(checkpoint)
+    model = load_checkpoint(algorithm, checkpoint)
+    if model is not None:
         model.set_env(make_active_perception_vec_env(train_env, model.n_envs))
-        if isinstance(model, OffPolicyAlgorithm):
-            model.load_replay_buffer(checkpoint.with_name("checkpoint_replay_buffer.pkl"))
         reset = False
     else:
         model = algorithm(

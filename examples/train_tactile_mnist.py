@@ -12,7 +12,12 @@ import argparse
 from pathlib import Path
 
 from sb3_apple import AppleCrossQ, AppleSAC
-from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback, evaluate_active_perception
+from sb3_apple.common.callbacks import (
+    AppleEvalCallback,
+    AtomicCheckpointCallback,
+    evaluate_active_perception,
+    load_checkpoint,
+)
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 
 ALGORITHMS = {"crossq": AppleCrossQ, "sac": AppleSAC}
@@ -34,11 +39,10 @@ def main() -> None:
 
     algorithm = ALGORITHMS[args.algorithm]
     checkpoint = args.out / "checkpoint"
-    if checkpoint.with_suffix(".zip").exists():
-        model = algorithm.load(checkpoint, tensorboard_log=str(args.out / "tb"))
+    model = load_checkpoint(algorithm, checkpoint, tensorboard_log=str(args.out / "tb"))
+    if model is not None:
         model.set_env(make_active_perception_vec_env(ENV_ID, model.n_envs))
-        model.load_replay_buffer(checkpoint.with_name("checkpoint_replay_buffer.pkl"))
-        print(f"resuming {checkpoint}.zip at {model.num_timesteps} steps")
+        print(f"resuming {checkpoint}.json at {model.num_timesteps} steps")
     else:
         extra = {} if args.buffer_size is None else {"buffer_size": args.buffer_size}
         model = algorithm(

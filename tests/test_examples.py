@@ -47,7 +47,7 @@ def test_train_tactile_mnist_checkpoints_and_resumes(tmp_path):
     common = ["--out", str(tmp_path / "run"), "--eval-every", "32", "--eval-episodes", "2", "--checkpoint-every", "32",
               "--learning-starts", "32", "--buffer-size", "2048"]
     first = run_example("train_tactile_mnist.py", "--steps", "64", *common)
-    assert "final accuracy" in first and (tmp_path / "run" / "checkpoint.zip").exists()
+    assert "final accuracy" in first and (tmp_path / "run" / "checkpoint.json").exists()
     second = run_example("train_tactile_mnist.py", "--steps", "96", *common)
     assert "resuming" in second and "after 96 steps" in second
     assert len((tmp_path / "run" / "eval.csv").read_text().splitlines()) >= 3

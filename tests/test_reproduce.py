@@ -1,5 +1,6 @@
 """benchmarks/reproduce.py: a killed sweep resumes without duplicate points; outputs match the reference format."""
 
+import json
 import os
 import signal
 import socket
@@ -31,7 +32,7 @@ def test_killed_sweep_resumes_and_writes_reference_format(tmp_path):
     command = [sys.executable, str(BENCHMARKS / "reproduce.py"), "--env", "CircleSquare-v0", "--steps", "320",
                "--out", str(out), "--methods", "crossq", "--seeds", "0", *TINY]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    checkpoint = out / "CircleSquare-v0" / "runs" / "crossq" / "seed_0" / "checkpoint.zip"
+    checkpoint = out / "CircleSquare-v0" / "runs" / "crossq" / "seed_0" / "checkpoint.json"
     deadline = time.time() + 300
     while not checkpoint.exists() and time.time() < deadline and process.poll() is None:
         time.sleep(0.2)
@@ -107,7 +108,7 @@ def test_on_policy_methods_run_and_resume_by_name(method, overrides, tmp_path):
               overrides=overrides)
     # whole-episode rollouts overshoot an evaluation point by a few counted steps (the reset steps among them)
     assert [step // 32 for step in steps_of(out / "curve.csv")] == [1, 2]
-    assert not (out / "checkpoint_replay_buffer.pkl").exists()
+    assert json.loads((out / "checkpoint.json").read_text())["replay_buffer"] is None
     (out / "done").unlink()  # ask for more steps: the run resumes from its checkpoint
     train_run(method, "CircleSquare-v0", 128, out, eval_every=32, eval_episodes=2, checkpoint_every=32,
               overrides=overrides)

@@ -1,5 +1,7 @@
 """AppleSAC and AppleCrossQ end to end on CircleSquare: reward recomputation, acting with history, save/load."""
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -160,7 +162,12 @@ def test_eval_and_checkpoint_callbacks(tmp_path):
     assert rows[0].startswith("step,accuracy_final,accuracy_avg") and len(rows) == 3
     assert 0.0 <= evaluation.last_results["accuracy_final"] <= 1.0
     assert "accuracy_glance_15" in evaluation.last_results
-    assert (tmp_path / "ckpt.zip").exists() and (tmp_path / "ckpt_replay_buffer.pkl").exists()
+    manifest = json.loads((tmp_path / "ckpt.json").read_text())
+    assert manifest["step"] == model.num_timesteps and manifest["model"] == f"ckpt-{model.num_timesteps}.zip"
+    # the latest pair only: the first checkpoint's files were removed after the second manifest was in place
+    assert sorted(p.name for p in tmp_path.glob("ckpt*")) == sorted(
+        ["ckpt.json", manifest["model"], manifest["replay_buffer"]]
+    )
     assert not list(tmp_path.glob("*.tmp"))
 
 
@@ -362,3 +369,62 @@ def test_evaluation_csv_is_cut_to_the_step_the_run_starts_from(tmp_path):
     model.num_timesteps = 0  # a run started afresh in the same folder
     AppleEvalCallback("CircleSquare-v0", n_envs=1, log_path=log).init_callback(model)
     assert log.read_text() == "step,accuracy_final\n"
+
+
+@pytest.mark.parametrize("failing", ["model", "replay_buffer", "manifest"])
+def test_a_checkpoint_killed_at_any_write_point_leaves_the_previous_pair(tmp_path, monkeypatch, failing):
+    from sb3_apple.common import callbacks
+    from sb3_apple.common.buffers import EpisodeReplayBuffer
+    from sb3_apple.common.callbacks import load_checkpoint, save_checkpoint
+
+    model = AppleCrossQ("CircleSquare-v0", **SMALL)
+    model.learn(64)
+    save_checkpoint(model, tmp_path / "ckpt", save_replay_buffer=True)
+    first_step, first_size = model.num_timesteps, model.replay_buffer.size()
+    model.learn(64, reset_num_timesteps=False)
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt("killed")
+
+    target = {"model": (AppleCrossQ, "save"), "replay_buffer": (EpisodeReplayBuffer, "save"),
+              "manifest": (callbacks.json, "dump")}[failing]
+    monkeypatch.setattr(*target, killed)
+    with pytest.raises(KeyboardInterrupt):
+        save_checkpoint(model, tmp_path / "ckpt", save_replay_buffer=True)
+    monkeypatch.undo()
+    resumed = load_checkpoint(AppleCrossQ, tmp_path / "ckpt")
+    assert resumed.num_timesteps == first_step and resumed.replay_buffer.size() == first_size
+
+
+def test_buffer_files_hold_the_filled_part_and_refuse_damage_and_pickles(tmp_path):
+    import pickle
+
+    model = AppleCrossQ("CircleSquare-v0", **SMALL, buffer_size=100_000)
+    model.learn(64)
+    path = model.save_replay_buffer(tmp_path / "buffer")
+    capacity_bytes = model.replay_buffer.bytes_per_transition() * model.replay_buffer.capacity * 16
+    assert path.stat().st_size < capacity_bytes / 100  # a few episodes of a buffer with room for 6,250
+    fresh = AppleCrossQ("CircleSquare-v0", **SMALL)
+    fresh.load_replay_buffer(path)
+    for name, tensor in fresh.replay_buffer._storage().items():
+        torch.testing.assert_close(tensor, model.replay_buffer._storage()[name])
+    assert fresh.replay_buffer.sample(4).actions.shape == (4, 16, 2)
+
+    damaged = bytearray(path.read_bytes())
+    damaged[len(damaged) // 2] ^= 0xFF  # one flipped byte inside the stored arrays
+    (tmp_path / "damaged.npz").write_bytes(bytes(damaged))
+    with pytest.raises(ValueError, match="damaged.npz"):
+        fresh.load_replay_buffer(tmp_path / "damaged.npz")
+
+    marker = tmp_path / "code_ran"
+
+    class Payload:
+        def __reduce__(self):
+            return (marker.write_text, ("yes",))
+
+    (tmp_path / "crafted.pkl").write_bytes(pickle.dumps(Payload()))
+    with pytest.raises(ValueError, match="pickled buffer can run code.*trusted=True"):
+        fresh.load_replay_buffer(tmp_path / "crafted.pkl")
+    assert not marker.exists()
+    with pytest.raises(ValueError, match="another env"):
+        AppleCrossQ("CircleSquareHideAndSeek-v0", **SMALL).load_replay_buffer(path)

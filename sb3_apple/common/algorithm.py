@@ -532,16 +532,43 @@ class AppleAlgorithm:
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.actor_optimizer", "policy.critic_optimizer", "ent_coef_optimizer"], ["log_ent_coef"]
 
-    def load_replay_buffer(self, path: str | os.PathLike, truncate_last_traj: bool = True) -> None:
-        self.replay_buffer = load_from_pkl(path, self.verbose)
-        if not isinstance(self.replay_buffer, EpisodeReplayBuffer):
-            raise TypeError(f"{path} does not hold an EpisodeReplayBuffer.")
-        if self.replay_buffer.n_envs != self.n_envs:
+    def save_replay_buffer(self, path: str | os.PathLike) -> Path:
+        """Write the replay buffer as a checksummed ``.npz`` of its filled part, atomically (no pickle); see
+        :meth:`EpisodeReplayBuffer.save`. Returns the path written."""
+        return self.replay_buffer.save(path)
+
+    def load_replay_buffer(self, path: str | os.PathLike, truncate_last_traj: bool = True, trusted: bool = False) -> None:
+        """Load a buffer written by :meth:`save_replay_buffer` (``.npz``, read without pickle and checked against its
+        checksums). A pickled buffer (SB3's format, and ours before 2026-12-16) can run code when loaded: it loads only
+        with ``trusted=True``, for files you wrote yourself."""
+        path = Path(path)
+        if path.suffix != ".npz" and not path.exists() and path.with_name(path.name + ".npz").exists():
+            path = path.with_name(path.name + ".npz")
+        if path.suffix == ".npz":
+            buffer = EpisodeReplayBuffer.load(path, self.device)
+        elif trusted:
+            buffer = load_from_pkl(path, self.verbose)
+            if not isinstance(buffer, EpisodeReplayBuffer):
+                raise TypeError(f"{path} does not hold an EpisodeReplayBuffer.")
+            buffer.device = self.device
+        else:
             raise ValueError(
-                f"{path} was written by {self.replay_buffer.n_envs} envs, but this model has {self.n_envs}; "
-                f"set_env() an env with {self.replay_buffer.n_envs} sub-envs first."
+                f"{path} is not a .npz buffer; a pickled buffer can run code when it is loaded. Pass trusted=True only "
+                "for a file you wrote yourself, or write it again with save_replay_buffer."
             )
-        self.replay_buffer.device = self.device
+        if buffer.n_envs != self.n_envs:
+            raise ValueError(
+                f"{path} was written by {buffer.n_envs} envs, but this model has {self.n_envs}; "
+                f"set_env() an env with {buffer.n_envs} sub-envs first."
+            )
+        expected = {key: space.shape for key, space in self.observation_space.spaces.items()}
+        stored = {key: tuple(value.shape[2:]) for key, value in buffer.observations.items()}
+        if stored != expected or buffer.max_episode_steps != self.max_episode_steps:
+            raise ValueError(
+                f"{path} holds episodes of {buffer.max_episode_steps} steps with observations {stored}, but this "
+                f"model's env has {self.max_episode_steps} steps and {expected}; it belongs to another env."
+            )
+        self.replay_buffer = buffer
 
 
 def apply_torch_threads(threads: int | None, device: torch.device) -> None:

@@ -7,6 +7,11 @@ on the buffer's device (the GPU, if the algorithm runs there), so sampling never
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
+import zipfile
+from pathlib import Path
 from typing import NamedTuple
 
 import gymnasium as gym
@@ -14,6 +19,8 @@ import numpy as np
 import torch
 
 from sb3_apple.common.prediction import TargetLayout
+
+BUFFER_FORMAT = "sb3_apple.EpisodeReplayBuffer/1"
 
 
 class EpisodeBatch(NamedTuple):
@@ -80,14 +87,100 @@ class EpisodeReplayBuffer:
         # Length of each stored episode; 0 while a slot is empty or its episode is still running.
         self.lengths = zeros(dtype=torch.int64)
         self._next_slot = 0
+        self._slots_used = 0  # slots ever claimed (all of them once the ring has wrapped): what a saved file holds
         self._env_slots = np.array([self._claim_slot() for _ in range(n_envs)])
         self._env_steps = np.zeros(n_envs, dtype=np.int64)
 
     def _claim_slot(self) -> int:
         slot = self._next_slot
         self._next_slot = (self._next_slot + 1) % self.capacity
+        self._slots_used = max(self._slots_used, slot + 1)
         self.lengths[slot] = 0
         return slot
+
+    # ----------------------------------------------------------------------------------------------- files
+    def _storage(self) -> dict[str, torch.Tensor]:
+        tensors = {f"observations/{key}": value for key, value in self.observations.items()}
+        tensors.update(actions=self.actions, base_rewards=self.base_rewards, targets=self.targets,
+                       weights=self.weights, terminated=self.terminated, lengths=self.lengths)
+        return tensors
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the buffer to ``path`` (``.npz`` is appended if missing), atomically, without pickle.
+
+        Only the slots written so far are stored, with a header (the ring's state) and a SHA-256 of every array, so
+        that :meth:`load` refuses a file that was changed or damaged. Returns the path written.
+        """
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        arrays = {name: tensor[: self._slots_used].cpu().numpy() for name, tensor in self._storage().items()}
+        header = {
+            "format": BUFFER_FORMAT,
+            "capacity": self.capacity,
+            "max_episode_steps": self.max_episode_steps,
+            "n_envs": self.n_envs,
+            "next_slot": self._next_slot,
+            "slots_used": self._slots_used,
+            "env_slots": self._env_slots.tolist(),
+            "env_steps": self._env_steps.tolist(),
+        }
+        header["sha256"] = {"header": _header_digest(header), **{name: _digest(a) for name, a in arrays.items()}}
+        arrays["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+        temporary = path.with_name(path.name + ".tmp")
+        with temporary.open("wb") as file:
+            np.savez(file, **arrays)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, device: torch.device | str = "cpu") -> EpisodeReplayBuffer:
+        """A buffer written by :meth:`save`; the file is read without pickle, and checked against its checksums.
+
+        Raises ``ValueError`` naming the file when it is not such a buffer or does not match its checksums.
+        """
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {name: data[name] for name in data.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+            raise ValueError(f"{path} is not a replay buffer written by EpisodeReplayBuffer.save: {error}") from error
+        try:
+            header = json.loads(arrays.pop("header").tobytes())
+        except (KeyError, ValueError) as error:
+            raise ValueError(f"{path} has no readable buffer header; it was not written by EpisodeReplayBuffer.save.") from error
+        if header.get("format") != BUFFER_FORMAT:
+            raise ValueError(f"{path} holds format {header.get('format')!r}, expected {BUFFER_FORMAT!r}.")
+        digests = header.get("sha256", {})
+        damaged = sorted(name for name, array in arrays.items() if digests.get(name) != _digest(array))
+        if digests.get("header") != _header_digest({k: v for k, v in header.items() if k != "sha256"}):
+            damaged.insert(0, "header")
+        if damaged or set(digests) != {"header", *arrays}:
+            raise ValueError(
+                f"{path} does not match its checksums ({', '.join(damaged) or 'missing arrays'}): the file is damaged "
+                "or was changed; do not train on it."
+            )
+        buffer = cls.__new__(cls)
+        buffer.capacity, buffer.max_episode_steps = header["capacity"], header["max_episode_steps"]
+        buffer.n_envs, buffer.device = header["n_envs"], torch.device(device)
+        buffer._next_slot, buffer._slots_used = header["next_slot"], header["slots_used"]
+        buffer._env_slots = np.array(header["env_slots"], dtype=np.int64)
+        buffer._env_steps = np.array(header["env_steps"], dtype=np.int64)
+
+        def restored(array: np.ndarray) -> torch.Tensor:
+            full = torch.zeros((buffer.capacity, *array.shape[1:]), dtype=torch.from_numpy(array[:0]).dtype,
+                               device=buffer.device)
+            full[: len(array)] = torch.from_numpy(array).to(buffer.device)
+            return full
+
+        buffer.observations = {
+            name.split("/", 1)[1]: restored(array) for name, array in arrays.items() if name.startswith("observations/")
+        }
+        for name in ("actions", "base_rewards", "targets", "weights", "terminated", "lengths"):
+            setattr(buffer, name, restored(arrays[name]))
+        return buffer
 
     def _as_tensor(self, value: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
         return torch.as_tensor(np.asarray(value), device=self.device).to(dtype)
@@ -193,3 +286,11 @@ class EpisodeReplayBuffer:
         tensors = [*self.observations.values(), self.actions, self.base_rewards, self.targets, self.weights, self.terminated]
         total = sum(t.element_size() * t.nelement() for t in tensors)
         return total / (self.capacity * self.max_episode_steps)
+
+
+def _digest(array: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(array).tobytes()).hexdigest()
+
+
+def _header_digest(header: dict) -> str:
+    return hashlib.sha256(json.dumps(header, sort_keys=True).encode()).hexdigest()

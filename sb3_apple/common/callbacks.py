@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -10,7 +12,6 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.save_util import save_to_pkl
 
 from sb3_apple.common.algorithm import record_episode_metrics, summarize_episode_metrics
 from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env
@@ -162,15 +163,17 @@ def truncate_csv(path: Path, last_step: int) -> None:
 
 
 class AtomicCheckpointCallback(BaseCallback):
-    """Every ``save_freq`` env steps, atomically write ``<path>.zip`` (and the replay buffer, if asked).
+    """Every ``save_freq`` env steps, write a checkpoint that is one unit: the model and (if asked) its replay buffer
+    under names stamped with the step, then ``<path>.json``, a manifest naming both, renamed into place last.
 
-    Each file is written to a temporary name and renamed into place, so that a killed run never leaves a truncated
-    checkpoint; ``AppleSAC.load(path)`` plus ``load_replay_buffer`` and ``learn(..., reset_num_timesteps=False)``
-    resume it.
+    A run killed at any point leaves the previous manifest and the pair it names intact (older pairs are deleted only
+    after the new manifest is in place), so :func:`load_checkpoint` never sees a model and a buffer of different
+    steps; it and ``learn(..., reset_num_timesteps=False)`` resume the run.
 
     :param save_freq: Env steps between checkpoints.
-    :param path: Checkpoint path without suffix.
-    :param save_replay_buffer: Also write ``<path>_replay_buffer.pkl``.
+    :param path: Checkpoint path without suffix: ``<path>.json``, ``<path>-<step>.zip`` and, with the buffer,
+        ``<path>-<step>_replay_buffer.npz``.
+    :param save_replay_buffer: Also write the replay buffer (off-policy algorithms).
     """
 
     def __init__(self, save_freq: int, path: str | os.PathLike, save_replay_buffer: bool = False, verbose: int = 0):
@@ -189,10 +192,55 @@ class AtomicCheckpointCallback(BaseCallback):
         return True
 
     def save(self) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        if self.save_replay_buffer:
-            buffer_path = self.path.with_name(self.path.name + "_replay_buffer.pkl")
-            temporary = buffer_path.with_name(buffer_path.name + ".tmp")
-            save_to_pkl(temporary, self.model.replay_buffer)
-            os.replace(temporary, buffer_path)
-        self.model.save(self.path)  # AppleSAC/AppleCrossQ.save is atomic itself
+        save_checkpoint(self.model, self.path, self.save_replay_buffer)
+
+
+def save_checkpoint(model: Any, path: str | os.PathLike, save_replay_buffer: bool = False) -> Path:
+    """Write the checkpoint unit that :class:`AtomicCheckpointCallback` describes; returns the manifest's path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    step = model.num_timesteps
+    stem = f"{path.name}-{step}"
+    manifest = {"step": step, "algorithm": type(model).__name__, "model": f"{stem}.zip", "replay_buffer": None}
+    model.save(path.with_name(stem))  # atomic itself
+    if save_replay_buffer:
+        manifest["replay_buffer"] = model.save_replay_buffer(path.with_name(f"{stem}_replay_buffer")).name
+    manifest_path = path.with_name(path.name + ".json")
+    temporary = manifest_path.with_name(manifest_path.name + ".tmp")
+    with temporary.open("w") as file:
+        json.dump(manifest, file)
+        file.flush()
+        os.fsync(file.fileno())
+    os.replace(temporary, manifest_path)
+    kept = {manifest["model"], manifest["replay_buffer"]}
+    ours = re.compile(rf"{re.escape(path.name)}-\d+(\.zip|_replay_buffer\.npz)(\.tmp)?")
+    for old in path.parent.iterdir():
+        if ours.fullmatch(old.name) and old.name not in kept:
+            old.unlink()
+    return manifest_path
+
+
+def load_checkpoint(algorithm: type, path: str | os.PathLike, **load_kwargs: Any) -> Any | None:
+    """The model (and replay buffer) of the checkpoint whose manifest is ``<path>.json``, or None if there is none.
+
+    :param algorithm: The class to load with (``AppleSAC``, ...); a checkpoint of another class raises ``ValueError``.
+    :param load_kwargs: Arguments of ``load`` (``env``, ``device``, ``tensorboard_log``, ...); without ``env``, give
+        the model one with ``set_env`` before ``learn``.
+    """
+    path = Path(path)
+    manifest_path = path.with_name(path.name + ".json")
+    if not manifest_path.exists():
+        return None
+    try:
+        manifest = json.loads(manifest_path.read_text())
+        model_file, buffer_file, step = manifest["model"], manifest["replay_buffer"], int(manifest["step"])
+    except (ValueError, KeyError, TypeError) as error:
+        raise ValueError(f"{manifest_path} is not a checkpoint manifest ({error}); delete it to start afresh.") from error
+    if manifest.get("algorithm") not in (None, algorithm.__name__):
+        raise ValueError(f"{manifest_path} is a checkpoint of {manifest['algorithm']}, not of {algorithm.__name__}.")
+    model = algorithm.load(path.with_name(model_file), **load_kwargs)
+    if model.num_timesteps != step:
+        raise ValueError(f"{path.with_name(model_file)} is at step {model.num_timesteps}, its manifest says {step}.")
+    if buffer_file is not None:
+        model.load_replay_buffer(path.with_name(buffer_file))
+    return model
