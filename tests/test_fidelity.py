@@ -106,7 +106,7 @@ def test_row08_evaluation_samples_actions_by_default():
     model = AppleCrossQ("CircleSquare-v0", n_envs=2, seed=0)
     callback = AppleEvalCallback("CircleSquare-v0", n_envs=2, num_episodes=2)
     assert callback.deterministic is False
-    assert evaluate_active_perception.__defaults__ == (False,)
+    assert evaluate_active_perception.__defaults__ == (False, None)  # deterministic=False, no seed
     observation = callback.eval_env.reset()
     actions = [model.predict(observation, deterministic=False)[0]["action"] for _ in range(2)]
     assert not np.array_equal(*actions)

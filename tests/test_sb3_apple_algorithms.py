@@ -428,3 +428,28 @@ def test_buffer_files_hold_the_filled_part_and_refuse_damage_and_pickles(tmp_pat
     assert not marker.exists()
     with pytest.raises(ValueError, match="another env"):
         AppleCrossQ("CircleSquareHideAndSeek-v0", **SMALL).load_replay_buffer(path)
+
+
+def test_damaged_or_foreign_model_files_get_one_error_that_names_the_file(tmp_path):
+    import zipfile
+
+    model = AppleCrossQ("CircleSquare-v0", **SMALL)
+    model.save(tmp_path / "crossq")
+    good = (tmp_path / "crossq.zip").read_bytes()
+    with pytest.raises(ValueError, match=r"crossq.zip holds an AppleCrossQ model: load it with AppleCrossQ.load, not AppleSAC"):
+        AppleSAC.load(tmp_path / "crossq")
+    (tmp_path / "truncated.zip").write_bytes(good[: len(good) // 2])
+    with pytest.raises(ValueError, match="truncated.zip is not a model file"):
+        AppleCrossQ.load(tmp_path / "truncated.zip")
+    with zipfile.ZipFile(tmp_path / "crossq.zip") as source, zipfile.ZipFile(tmp_path / "partial.zip", "w") as target:
+        for name in source.namelist():
+            if name != "policy.optimizer.pth" and not name.endswith("optimizer.pth"):
+                target.writestr(name, source.read(name))
+    with pytest.raises(ValueError, match="partial.zip could not be loaded as AppleCrossQ"):
+        AppleCrossQ.load(tmp_path / "partial.zip")
+    with zipfile.ZipFile(tmp_path / "crossq.zip") as source, zipfile.ZipFile(tmp_path / "bad_json.zip", "w") as target:
+        for name in source.namelist():
+            target.writestr(name, b"{not json" if name == "data" else source.read(name))
+    with pytest.raises(ValueError, match="bad_json.zip is not a model file"):
+        AppleCrossQ.load(tmp_path / "bad_json.zip")
+    assert AppleCrossQ.load(tmp_path / "crossq").num_timesteps == 0

@@ -7,9 +7,12 @@ included, is here once.
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import pickle
 import time
+import zipfile
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -524,7 +527,13 @@ class AppleAlgorithm:
     # -------------------------------------------------------------------------------------------- saving/loading
     def save(self, path: str | os.PathLike, exclude: Any = None, include: Any = None) -> None:
         """Save atomically: a complete file appears under ``path`` or nothing changes."""
+        self._saved_by = type(self).__name__
         save_atomically(super().save, path, exclude=exclude, include=include)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, env: Any = None, **kwargs: Any) -> AppleAlgorithm:
+        """SB3's ``load``, with one clear ``ValueError`` naming the file for a damaged file or one of another class."""
+        return load_checked(cls, super().load, path, env=env, **kwargs)
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "actor", "critic", "_rollout_state", "_train_stats", "_running_metrics"]
@@ -575,6 +584,32 @@ def apply_torch_threads(threads: int | None, device: torch.device) -> None:
     """``torch.set_num_threads(threads)`` when learning on the CPU (see ``torch_threads``)."""
     if threads is not None and device.type == "cpu" and torch.get_num_threads() != threads:
         torch.set_num_threads(threads)
+
+
+def load_checked(cls: type, load: Any, path: str | os.PathLike, **kwargs: Any) -> Any:
+    """``load(path, **kwargs)`` after checking that ``path`` is a model file that ``cls`` wrote; every failure of a
+    damaged or foreign file becomes one ``ValueError`` that names the file and what is wrong with it."""
+    path = Path(path)
+    if path.suffix != ".zip" and not path.exists():
+        path = path.with_name(path.name + ".zip")
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist.")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:
+        raise ValueError(f"{path} is not a model file written by save() ({type(error).__name__}: {error}).") from error
+    saved_by = data.get("_saved_by") if isinstance(data, dict) else None
+    if saved_by is not None and saved_by != cls.__name__:
+        raise ValueError(f"{path} holds an {saved_by} model: load it with {saved_by}.load, not {cls.__name__}.load.")
+    try:
+        return load(path, **kwargs)
+    except (KeyError, ValueError, RuntimeError, EOFError, AttributeError, TypeError, zipfile.BadZipFile,
+            pickle.UnpicklingError) as error:
+        raise ValueError(
+            f"{path} could not be loaded as {cls.__name__} ({type(error).__name__}: {error}); the file is damaged or "
+            "was written by an incompatible version."
+        ) from error
 
 
 def save_atomically(save: Any, path: str | os.PathLike, **kwargs: Any) -> None:

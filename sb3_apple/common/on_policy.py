@@ -27,6 +27,7 @@ from sb3_apple.common.algorithm import (
     EPISODE_STATS_WINDOW,
     NonFiniteLossError,
     apply_torch_threads,
+    load_checked,
     masked_mean,
     record_episode_metrics,
     save_atomically,
@@ -319,7 +320,13 @@ class EpisodicOnPolicyAlgorithm:
     # -------------------------------------------------------------------------------------------- saving/loading
     def save(self, path: str | os.PathLike, exclude: Any = None, include: Any = None) -> None:
         """Save atomically: a complete file appears under ``path`` or nothing changes."""
+        self._saved_by = type(self).__name__
         save_atomically(super().save, path, exclude=exclude, include=include)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, env: Any = None, **kwargs: Any) -> Any:
+        """SB3's ``load``, with one clear ``ValueError`` naming the file for a damaged file or one of another class."""
+        return load_checked(cls, super().load, path, env=env, **kwargs)
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_running_metrics"]
