@@ -453,3 +453,25 @@ def test_damaged_or_foreign_model_files_get_one_error_that_names_the_file(tmp_pa
     with pytest.raises(ValueError, match="bad_json.zip is not a model file"):
         AppleCrossQ.load(tmp_path / "bad_json.zip")
     assert AppleCrossQ.load(tmp_path / "crossq").num_timesteps == 0
+
+
+def test_predict_says_what_is_wrong_with_an_observation():
+    model = AppleCrossQ("CircleSquare-v0", **SMALL)
+    observation = {key: space.sample() for key, space in model.observation_space.spaces.items()}
+    batch = {key: np.stack([value, value]) for key, value in observation.items()}
+    assert model.predict(observation)[0]["action"].shape == (2,)
+    assert model.predict(batch)[0]["action"].shape == (2, 2)
+    cases = [
+        (np.zeros(5), "takes a dict observation"),
+        ({k: v for k, v in observation.items() if k != "time_step"}, r"missing \['time_step'\]"),
+        ({**observation, "extra": np.zeros(1)}, r"unexpected \['extra'\]"),
+        ({**observation, "glimpse": np.zeros((3, 3, 1))}, r"'glimpse' has shape \(3, 3, 1\); expected \(5, 5, 1\)"),
+        ({key: value[None, None] for key, value in observation.items()}, "expected .* or \\(batch,"),
+        ({**batch, "time_step": observation["time_step"]}, "disagree about the batch"),
+    ]
+    for bad, message in cases:
+        with pytest.raises(ValueError, match=message):
+            model.predict(bad)
+    _, state = model.predict(batch)
+    with pytest.raises(ValueError, match="tracks 2 episodes, but the observation is a batch of 1"):
+        model.predict(observation, state)

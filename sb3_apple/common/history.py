@@ -7,6 +7,7 @@ instead of a pass over ``o_0..o_t``.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -47,6 +48,12 @@ class EpisodeHistory:
         """Add ``o_t`` to every episode; returns ``t`` per episode (where the new observation sits)."""
         if np.any(self.lengths > self.max_episode_steps):
             raise ValueError(f"The episode is longer than max_episode_steps={self.max_episode_steps}; pass episode_start.")
+        batch = len(next(iter(observation.values())))
+        if batch != len(self.lengths):
+            raise ValueError(
+                f"The state tracks {len(self.lengths)} episodes, but the observation is a batch of {batch}; pass "
+                "state=None to start new episodes."
+            )
         rows = np.arange(len(self.lengths))
         for key, value in observation.items():
             self.observations[key][rows, self.lengths] = value
@@ -76,8 +83,38 @@ class EpisodeHistory:
 
 
 def batch_observation(observation: dict[str, np.ndarray], single_space: gym.spaces.Dict) -> tuple[dict[str, np.ndarray], bool]:
-    """A single observation as a batch of one (and whether it was single), or a batch unchanged."""
-    single = np.asarray(observation["time_step"]).shape == single_space["time_step"].shape
+    """A single observation as a batch of one (and whether it was single), or a batch unchanged.
+
+    Raises ``ValueError`` saying what differs from ``single_space``: not a dict, missing or extra keys, a shape that
+    is neither the space's nor a batch of it, or keys that disagree about the batch.
+    """
+    if not isinstance(observation, Mapping):
+        raise ValueError(
+            f"predict() takes a dict observation with the keys {sorted(single_space.spaces)}, got "
+            f"{type(observation).__name__}."
+        )
+    expected, given = set(single_space.spaces), set(observation)
+    if given != expected:
+        raise ValueError(
+            f"The observation's keys differ from the env's: missing {sorted(expected - given)}, unexpected "
+            f"{sorted(given - expected)}."
+        )
+    arrays = {key: np.asarray(value) for key, value in observation.items()}
+    batch_shapes = {}
+    for key, array in arrays.items():
+        shape = single_space[key].shape
+        if array.shape == shape:
+            batch_shapes[key] = ()
+        elif array.ndim == len(shape) + 1 and array.shape[1:] == shape:
+            batch_shapes[key] = array.shape[:1]
+        else:
+            raise ValueError(
+                f"The observation's {key!r} has shape {array.shape}; expected {shape} (one observation) or "
+                f"(batch, {', '.join(map(str, shape))}) (a batch)."
+            )
+    if len(set(batch_shapes.values())) > 1:
+        raise ValueError(f"The observation's keys disagree about the batch: {batch_shapes}.")
+    single = batch_shapes[next(iter(batch_shapes))] == ()
     if single:
-        observation = {key: np.asarray(value)[None] for key, value in observation.items()}
-    return observation, single
+        arrays = {key: value[None] for key, value in arrays.items()}
+    return arrays, single
