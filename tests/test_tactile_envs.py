@@ -4,6 +4,7 @@ The protocol checks of every registered id (check_env, step limits, determinism,
 """
 
 import gzip
+import hashlib
 import importlib.util
 import struct
 from pathlib import Path
@@ -181,6 +182,29 @@ def test_object_cache_is_versioned_and_rebuilt_when_corrupt(tmp_path, monkeypatc
     with pytest.raises(ValueError, match="Could not read the object cache"):
         cache_file.write_bytes(b"not a zip")
         obj.ObjectSet.load(cache_file)
+
+
+def test_a_cache_with_malformed_shapes_or_foreign_labels_is_rebuilt(tmp_path, monkeypatch):
+    monkeypatch.setenv("APPLE_ENVS_CACHE", str(tmp_path))
+    boxes = [trimesh.creation.box((0.02, 0.01, 0.003)), trimesh.creation.box((0.01, 0.01, 0.004))]
+    good = obj.mesh_object_set(boxes, np.array([0, 1]), ["a", "b"])
+    good.save(tmp_path / "good.npz")
+    with np.load(tmp_path / "good.npz") as data:
+        fields = {name: data[name] for name in data.files}
+    for name, value, message in (
+        ("shapes", fields["shapes"][:, 0], "shapes array is malformed"),
+        ("shapes", -fields["shapes"], "shapes array is malformed"),
+        ("labels", np.array([0, 5]), r"class indices 0..1.*0..5"),
+    ):
+        np.savez(tmp_path / "bad.npz", **{**fields, name: value})
+        with pytest.raises(ValueError, match=message):
+            obj.ObjectSet.load(tmp_path / "bad.npz")
+    monkeypatch.setattr(obj, "_LOADED", {})
+    path = obj.cache_dir() / f"{hashlib.sha1(b'boxes').hexdigest()[:16]}.npz"  # where the cache keeps "boxes"
+    path.parent.mkdir(parents=True)
+    np.savez(path, **{**fields, "labels": np.array([0, 5])})
+    rebuilt = obj.cached_object_set("boxes", lambda: good)
+    np.testing.assert_array_equal(rebuilt.labels, [0, 1])
 
 
 # ----------------------------------------------------------------------------------------------------------- loaders

@@ -66,6 +66,14 @@ class ObjectSet:
             raise ValueError("An ObjectSet needs at least one object.")
         if not (len(self.height_scales) == len(self.labels) == len(self.volumes) == len(self.height_maps)):
             raise ValueError("height_maps, height_scales, labels and volumes must have one entry per object.")
+        labels = np.asarray(self.labels)
+        if self.class_names and (
+            not np.issubdtype(labels.dtype, np.integer) or labels.min() < 0 or labels.max() >= len(self.class_names)
+        ):
+            raise ValueError(
+                f"The labels must be class indices 0..{len(self.class_names) - 1} (one per class name), got "
+                f"{labels.dtype} values {labels.min()}..{labels.max()}."
+            )
 
     def heights(self, index: int) -> np.ndarray:
         """Height map ``index`` in metres, float32."""
@@ -116,6 +124,8 @@ class ObjectSet:
                 if int(data["version"]) != CACHE_VERSION:
                     raise ValueError(f"{path} holds cache version {int(data['version'])}, expected {CACHE_VERSION}.")
                 pixels, shapes = data["pixels"], data["shapes"]
+                if shapes.ndim != 2 or shapes.shape[1:] != (2,) or len(shapes) == 0 or np.any(shapes <= 0):
+                    raise ValueError(f"{path}: the shapes array is malformed ({shapes.shape}), expected (n, 2) sizes.")
                 ends = np.cumsum(shapes[:, 0] * shapes[:, 1])
                 if pixels.dtype != np.uint8 or len(pixels) != ends[-1]:
                     raise ValueError(f"{path}: the height maps do not match their shapes.")
