@@ -309,6 +309,28 @@ def test_mesh_folder_loader_feeds_the_same_pipeline(tmp_path):
         obj.load_mesh_folder(tmp_path / "empty")
 
 
+def test_mesh_folder_loader_names_broken_stls_non_finite_vertices_and_units_mistakes(tmp_path):
+    folder = tmp_path / "objects" / "box"
+    folder.mkdir(parents=True)
+    box = trimesh.creation.box((30, 20, 5))
+    box.export(folder / "box.stl")
+    data = (folder / "box.stl").read_bytes()
+    (folder / "box.stl").write_bytes(data[:-20])  # a truncated binary STL
+    with pytest.raises(ValueError, match=r"box.stl is a broken binary STL: its header announces 12 triangles"):
+        obj.load_mesh_folder(tmp_path / "objects")
+    bad = box.copy()
+    bad.vertices[0, 0] = np.nan
+    (folder / "box.stl").unlink()
+    bad.export(folder / "nan.obj")
+    with pytest.raises(ValueError, match="nan.obj has vertices with NaN"):
+        obj.load_mesh_folder(tmp_path / "objects")
+    (folder / "nan.obj").unlink()
+    box.export(folder / "box.obj")
+    with pytest.raises(ValueError, match=r"box.obj is 30 m across with units=1.0.*Check units="):
+        obj.load_mesh_folder(tmp_path / "objects", units=1.0)
+    assert len(obj.load_mesh_folder(tmp_path / "objects")[0]) == 1  # millimetres: 3 cm
+
+
 # -------------------------------------------------------------------------------------------------------------- envs
 @pytest.mark.parametrize("action_mode", ["ball3d", "box2d"])
 def test_observations_are_in_range_and_the_sensor_moves_as_specified(action_mode):

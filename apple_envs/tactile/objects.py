@@ -31,6 +31,7 @@ from shapely.geometry import MultiLineString
 from shapely.geometry.base import BaseGeometry
 
 HEIGHT_MAP_RESOLUTION = 5e-4  # metres per height-map pixel, finer than the 0.59 mm pixels of a 32x32 GelSight image
+MAX_OBJECT_SIZE = 1.0  # metres: a larger mesh is a units mistake (a 100 m mesh would need a 149 GiB height map)
 HEIGHT_LEVELS = 255  # height maps are stored as uint8 levels of a per-object height scale
 CACHE_VERSION = 1  # bump when the pipeline changes what it builds, so that old caches are not trusted
 MESH_SUFFIXES = (".stl", ".obj", ".ply", ".off", ".glb")
@@ -415,6 +416,23 @@ def mnist_idx_digits(folder: str | os.PathLike, split: str) -> tuple[np.ndarray,
     return images.astype(np.float32), labels.astype(np.int64)
 
 
+def _check_stl(path: Path) -> None:
+    """Refuse a binary STL whose size does not match its triangle count (trimesh's own error would not say so)."""
+    with path.open("rb") as file:
+        head = file.read(84)
+    size = path.stat().st_size
+    if head[:5].lower() == b"solid" and b"facet" in path.read_bytes()[:1024].lower():
+        return  # ASCII STL: trimesh parses and checks it
+    if len(head) < 84:
+        raise ValueError(f"{path} is not an STL file: {size} bytes, shorter than a binary STL's 84-byte header.")
+    triangles = struct.unpack("<I", head[80:84])[0]
+    if size != 84 + 50 * triangles:
+        raise ValueError(
+            f"{path} is a broken binary STL: its header announces {triangles} triangles ({84 + 50 * triangles} "
+            f"bytes), but the file has {size} bytes; it is truncated or not an STL."
+        )
+
+
 def load_mesh_folder(folder: str | os.PathLike, units: float = 1e-3) -> tuple[list[trimesh.Trimesh], np.ndarray, list[str]]:
     """Meshes from a folder with one subfolder per class (``folder/<class>/*.stl``, OBJ, PLY, ...).
 
@@ -430,13 +448,26 @@ def load_mesh_folder(folder: str | os.PathLike, units: float = 1e-3) -> tuple[li
         for path in sorted((folder / name).iterdir()):
             if path.suffix.lower() not in MESH_SUFFIXES:
                 continue
+            if path.suffix.lower() == ".stl":
+                _check_stl(path)
             try:
-                mesh = trimesh.load_mesh(path, force="mesh")
+                # Unprocessed first: trimesh's processing drops non-finite vertices silently.
+                mesh = trimesh.load_mesh(path, force="mesh", process=False)
             except Exception as error:
                 raise ValueError(f"{path} is not a readable mesh ({', '.join(MESH_SUFFIXES)}): {error}") from error
             if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
                 raise ValueError(f"{path} holds no triangles; expected a mesh file ({', '.join(MESH_SUFFIXES)}).")
-            meshes.append(mesh.apply_scale(units))
+            if not np.all(np.isfinite(mesh.vertices)):
+                raise ValueError(f"{path} has vertices with NaN or infinite coordinates.")
+            mesh.process()
+            mesh.apply_scale(units)
+            size = float(np.max(mesh.extents))
+            if size > MAX_OBJECT_SIZE:
+                raise ValueError(
+                    f"{path} is {size:.3g} m across with units={units} m per mesh unit; the tactile tasks expect "
+                    f"objects below {MAX_OBJECT_SIZE} m (a few cm). Check units= (1e-3 for millimetres)."
+                )
+            meshes.append(mesh)
             labels.append(label)
     if not meshes:
         raise FileNotFoundError(
