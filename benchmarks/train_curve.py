@@ -141,7 +141,7 @@ def _train_run(
     curve, checkpoint = out / "curve.csv", out / "checkpoint"
     if (out / "done").exists():
         return curve
-    model = load_checkpoint(algorithm, checkpoint)
+    model = load_checkpoint(algorithm, checkpoint, tensorboard_log=str(out / "tb"))  # the logs go where --out points
     if model is not None:
         model.set_env(make_active_perception_vec_env(train_env, model.n_envs))
         reset = False

@@ -129,3 +129,19 @@ def test_hide_and_seek_curves_are_base_returns_with_the_no_pred_ablation(tmp_pat
     again = reproduce(tmp_path, 64, "--env", "CircleSquareHideAndSeek-v0", "--methods", "crossq", "--also",
                       "crossq_no_pred", "--eval-every", "32")
     assert again.returncode == 0 and "crossq_no_pred" in again.stdout
+
+
+def test_a_run_folder_moved_elsewhere_resumes_with_its_logs_in_the_new_place(tmp_path):
+    sys.path.insert(0, str(BENCHMARKS))
+    from train_curve import train_run
+
+    first = tmp_path / "first"
+    train_run("crossq", "CircleSquare-v0", 64, first, eval_every=32, eval_episodes=2, checkpoint_every=32,
+              overrides={"learning_starts": 32, "batch_size": 2})
+    moved = tmp_path / "moved"
+    first.rename(moved)
+    (moved / "done").unlink()
+    train_run("crossq", "CircleSquare-v0", 96, moved, eval_every=32, eval_episodes=2, checkpoint_every=32,
+              overrides={"learning_starts": 32, "batch_size": 2})
+    assert not first.exists()  # nothing was written into the old folder
+    assert [step // 32 for step in steps_of(moved / "curve.csv")] == [1, 2, 3]
