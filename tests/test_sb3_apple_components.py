@@ -241,3 +241,19 @@ def test_adapter_accepts_single_envs_and_sb3_dummy_vec_envs():
     assert dummy.num_envs == 2
     with pytest.raises(TypeError, match="other processes"):
         make_active_perception_vec_env(SubprocVecEnv.__new__(SubprocVecEnv))
+
+
+def test_replay_buffer_knows_its_size_and_refuses_one_that_cannot_fit(monkeypatch):
+    from sb3_apple.common import buffers
+    from sb3_apple.common.prediction import TargetLayout
+
+    env = gym.make_vec("TactileMNIST-v0", num_envs=1)
+    vector_env = env.unwrapped
+    layout = TargetLayout(env.single_action_space["prediction"], vector_env.single_prediction_target_space,
+                          vector_env.loss_fn)
+    args = (env.single_observation_space, 3, layout, 16, 2)
+    buffer = buffers.EpisodeReplayBuffer(2000, *args)
+    assert buffer.required_bytes == sum(t.nbytes for t in buffer._storage().values())
+    monkeypatch.setattr(buffers, "available_memory", lambda device: 10 * 2**30)
+    with pytest.raises(ValueError, match=r"5,000,000 transitions needs 15\.\d GiB on cpu, which has 10\.0 GiB free"):
+        buffers.EpisodeReplayBuffer(5_000_000, *args)

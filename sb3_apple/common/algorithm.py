@@ -215,7 +215,7 @@ class AppleAlgorithm:
             buffer_size = self.schedule_horizon + (self.n_envs + 1) * self.max_episode_steps
             if observation_has_vision(self.observation_space):
                 buffer_size = min(buffer_size, self.preset.vision_buffer_size_per_env * self.n_envs)
-        return EpisodeReplayBuffer(
+        buffer = EpisodeReplayBuffer(
             buffer_size,
             self.observation_space,
             int(np.prod(self.policy.action_space.shape)),
@@ -224,6 +224,10 @@ class AppleAlgorithm:
             self.n_envs,
             self.device,
         )
+        if self.verbose:
+            print(f"Replay buffer: {buffer.capacity * self.max_episode_steps:,} transitions, "
+                  f"{buffer.required_bytes / 2**30:.2f} GiB on {self.device} at capacity")
+        return buffer
 
     # ---------------------------------------------------------------------------------------------------- learning
     def learn(self, total_timesteps: int, callback: Any = None, log_interval: int = 4, tb_log_name: str | None = None,

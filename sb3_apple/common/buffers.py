@@ -39,6 +39,26 @@ def _storage_dtype(space: gym.spaces.Box) -> torch.dtype:
     return torch.uint8 if space.dtype == np.uint8 else torch.float32
 
 
+def _storage_size(space: gym.spaces.Box) -> int:
+    """Bytes of one stored observation of ``space``."""
+    return int(np.prod(space.shape, dtype=np.int64)) * (1 if space.dtype == np.uint8 else 4)
+
+
+def available_memory(device: torch.device) -> int | None:
+    """Bytes free for new tensors on ``device``: CUDA's free memory, or Linux's ``MemAvailable``; None if unknown."""
+    if device.type == "cuda":
+        return torch.cuda.mem_get_info(device)[0]
+    if device.type == "cpu":
+        try:
+            with open("/proc/meminfo") as file:
+                for line in file:
+                    if line.startswith("MemAvailable:"):
+                        return int(line.split()[1]) * 1024
+        except OSError:
+            return None
+    return None
+
+
 class EpisodeReplayBuffer:
     """Ring buffer of episodes; each sub-env writes its running episode into a slot of its own.
 
@@ -71,6 +91,19 @@ class EpisodeReplayBuffer:
         self.n_envs = n_envs
         self.device = torch.device(device)
         steps, obs_steps = max_episode_steps, max_episode_steps + 1
+        self.required_bytes = self.capacity * (
+            obs_steps * sum(_storage_size(space) for space in observation_space.spaces.values())
+            + steps * (4 * action_dim + 4 + 4 + 1 + int(np.prod(target_layout.target_shape, dtype=np.int64))
+                       * torch.empty((), dtype=target_layout.target_dtype).element_size())
+            + 8
+        )
+        free = available_memory(self.device)
+        if free is not None and self.required_bytes > free:
+            raise ValueError(
+                f"A replay buffer of {self.capacity * max_episode_steps:,} transitions needs "
+                f"{self.required_bytes / 2**30:.1f} GiB on {self.device}, which has {free / 2**30:.1f} GiB free; pass "
+                "a smaller buffer_size."
+            )
 
         def zeros(*shape: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
             return torch.zeros(self.capacity, *shape, dtype=dtype, device=self.device)
