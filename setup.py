@@ -12,7 +12,7 @@ SITE_PACKAGES = os.path.relpath(sysconfig.get_path("purelib"), sys.prefix)
 
 setup(
     name="sb3-apple",
-    version="0.1.0",
+    version=(HERE / "apple_envs" / "version.txt").read_text(encoding="utf-8").strip(),
     description="APPLE (Active Perception Policy Learning) for Stable-Baselines3, and its active-perception benchmark",
     long_description=(HERE / "README.md").read_text(encoding="utf-8"),
     long_description_content_type="text/markdown",
@@ -20,6 +20,7 @@ setup(
     python_requires=">=3.10",
     packages=find_packages(include=["sb3_apple", "sb3_apple.*", "apple_envs", "apple_envs.*"]),
     py_modules=["_apple_envs_autoregister"],
+    package_data={"apple_envs": ["version.txt"]},
     data_files=[(SITE_PACKAGES, ["apple_envs.pth"])],
     # The lower bounds are the versions the test suite was run with.
     install_requires=[

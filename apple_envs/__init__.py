@@ -4,6 +4,8 @@ Importing this package registers every id with gymnasium (see :mod:`apple_envs.r
 registers them whenever gymnasium is imported, so ``gym.make("CircleSquare-v0")`` works without this import.
 """
 
+from pathlib import Path
+
 from apple_envs.core import (
     ActivePerceptionActionSpace,
     ActivePerceptionEnv,
@@ -18,7 +20,8 @@ from apple_envs.losses import CrossEntropyLoss, LossFn, MSELoss, WeightedLoss, Z
 from apple_envs.registration import all_env_ids, register_envs
 from apple_envs.wrappers import ActivePerceptionWrapper, SparseLabelVectorWrapper
 
-__version__ = "0.1.0"
+# The one place of the version (setup.py and sb3_apple read it too), as SB3 keeps its version.txt.
+__version__ = (Path(__file__).parent / "version.txt").read_text(encoding="utf-8").strip()
 
 register_envs()
 

@@ -4,6 +4,7 @@
 env that follows the active-perception protocol (:mod:`apple_envs`, ap_gym).
 """
 
+from apple_envs import __version__  # one distribution, one version
 from sb3_apple.crossq import AppleCrossQ
 from sb3_apple.grid import AppleGrid
 from sb3_apple.ham import HAM
@@ -11,6 +12,5 @@ from sb3_apple.ppo import ApplePPO
 from sb3_apple.rnd import AppleRND
 from sb3_apple.sac import AppleSAC
 
-__version__ = "0.1.0"
 
-__all__ = ["HAM", "AppleCrossQ", "AppleGrid", "ApplePPO", "AppleRND", "AppleSAC"]
+__all__ = ["__version__", "HAM", "AppleCrossQ", "AppleGrid", "ApplePPO", "AppleRND", "AppleSAC"]

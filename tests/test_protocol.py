@@ -298,3 +298,10 @@ def test_a_single_env_written_on_active_perception_env():
     assert info["prediction"]["loss"] == pytest.approx(float(env.loss_fn.numpy(np.array([1.0, -1.0]), env.coin)))
     with pytest.raises(ValueError, match="'prediction'.*NaN"):
         env.step({"action": np.zeros(1, np.float32), "prediction": np.array([np.nan, 0.0])})
+
+
+def test_one_version_for_both_packages_and_the_distribution():
+    import sb3_apple
+
+    assert sb3_apple.__version__ == apple_envs.__version__
+    assert metadata.version("sb3-apple") == apple_envs.__version__
