@@ -257,3 +257,35 @@ def test_replay_buffer_knows_its_size_and_refuses_one_that_cannot_fit(monkeypatc
     monkeypatch.setattr(buffers, "available_memory", lambda device: 10 * 2**30)
     with pytest.raises(ValueError, match=r"5,000,000 transitions needs 15\.\d GiB on cpu, which has 10\.0 GiB free"):
         buffers.EpisodeReplayBuffer(5_000_000, *args)
+
+
+@pytest.mark.parametrize("causal", [False, True])
+def test_pre_ln_block_equals_torchs_transformer_encoder_layer_with_the_same_weights(causal):
+    from sb3_apple.common.torch_layers import PreLNBlock
+
+    torch.manual_seed(0)
+    width, heads, feedforward, steps = 32, 8, 48, 17
+    ours = PreLNBlock(width, heads, feedforward, dropout=0.0, causal=causal).double()
+    reference = torch.nn.TransformerEncoderLayer(width, heads, feedforward, dropout=0.0, activation="relu",
+                                                 batch_first=True, norm_first=True).double()
+    with torch.no_grad():
+        reference.self_attn.in_proj_weight.copy_(ours.qkv.weight)
+        reference.self_attn.in_proj_bias.copy_(ours.qkv.bias)
+        for theirs, mine in ((reference.self_attn.out_proj, ours.attention_output), (reference.linear1, ours.mlp[0]),
+                             (reference.linear2, ours.mlp[3]), (reference.norm1, ours.attention_norm),
+                             (reference.norm2, ours.mlp_norm)):
+            theirs.weight.copy_(mine.weight)
+            theirs.bias.copy_(mine.bias)
+    x = torch.randn(5, steps, width, dtype=torch.float64, requires_grad=True)
+    mask = torch.nn.Transformer.generate_square_subsequent_mask(steps, dtype=torch.float64) if causal else None
+    expected = reference(x, src_mask=mask, is_causal=causal)
+    out = ours.train()(x)  # the training path (CPU attention with its written-out backward)
+    torch.testing.assert_close(out, expected)
+    grad = torch.randn_like(out)
+    (ours_grad,) = torch.autograd.grad(out, x, grad)
+    (reference_grad,) = torch.autograd.grad(expected, x, grad)
+    torch.testing.assert_close(ours_grad, reference_grad)
+    weight_grads = torch.autograd.grad(ours(x), [ours.qkv.weight], grad)[0]
+    reference_weight_grads = torch.autograd.grad(reference(x, src_mask=mask, is_causal=causal),
+                                                 [reference.self_attn.in_proj_weight], grad)[0]
+    torch.testing.assert_close(weight_grads, reference_weight_grads)
