@@ -475,3 +475,24 @@ def test_predict_says_what_is_wrong_with_an_observation():
     _, state = model.predict(batch)
     with pytest.raises(ValueError, match="tracks 2 episodes, but the observation is a batch of 1"):
         model.predict(observation, state)
+
+
+def test_sb3_hyperparameter_attributes_take_effect_or_refuse():
+    model = AppleCrossQ("CircleSquare-v0", **SMALL)
+    model.policy_delay = 7
+    assert model.preset.policy_delay == 7 and model.policy_delay == 7
+    model.learn(64)
+    model.policy.set_training_mode(True)
+    model._train_stats, model.n_critic_updates = {}, 0
+    for _ in range(14):
+        model._update(model.replay_buffer.sample(4))
+    # actor rounds after critic updates 7 and 14, two actor steps each
+    assert len(model._train_stats["critic_loss"]) == 14 and len(model._train_stats["actor_loss"]) == 4
+    with pytest.raises(ValueError, match="policy_delay"):
+        model.policy_delay = 0
+    sac = AppleSAC("CircleSquare-v0", **SMALL)
+    assert sac.ent_coef == "auto" and sac.target_update_interval == 1
+    with pytest.raises(ValueError, match="learns its entropy temperature"):
+        sac.ent_coef = 0.1
+    with pytest.raises(ValueError, match="target_update_interval=2 is not supported"):
+        sac.target_update_interval = 2

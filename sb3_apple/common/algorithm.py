@@ -257,6 +257,40 @@ class AppleAlgorithm:
             self.replay_buffer.discard_running_episodes()
         return result
 
+    # SB3's attribute names for what the preset holds: one source of truth, so that setting them takes effect.
+    @property
+    def policy_delay(self) -> int:
+        """Critic updates per round of actor updates (the preset's ``policy_delay``); settable."""
+        return self.preset.policy_delay
+
+    @policy_delay.setter
+    def policy_delay(self, value: int) -> None:
+        if int(value) < 1:
+            raise ValueError(f"policy_delay must be a positive number of critic updates, got {value}.")
+        self.preset = self.preset.override(policy_delay=int(value))
+
+    @property
+    def ent_coef(self) -> str:
+        """Always ``"auto"``: the entropy temperature is learned, as in the authors' code."""
+        return "auto"
+
+    @ent_coef.setter
+    def ent_coef(self, value: Any) -> None:
+        if value != "auto":
+            raise ValueError(f"APPLE learns its entropy temperature (ent_coef='auto'); a fixed ent_coef={value!r} is "
+                             "not supported. Its learning rate is the critic's.")
+
+    @property
+    def target_update_interval(self) -> int:
+        """Always 1: SAC's target networks are Polyak-averaged after every critic update."""
+        return 1
+
+    @target_update_interval.setter
+    def target_update_interval(self, value: int) -> None:
+        if value != 1:
+            raise ValueError(f"APPLE updates its target networks after every critic update; "
+                             f"target_update_interval={value!r} is not supported (tau sets how fast they follow).")
+
     @property
     def progress(self) -> float:
         """Training progress over the schedule horizon, in [0, 1]."""
@@ -431,7 +465,7 @@ class AppleAlgorithm:
 
         # 4. Every policy_delay-th critic update, some actor steps: the actor loss alpha log pi - min_j Q_j(sg(h), a)
         #    plus the supervised prediction loss, then the entropy temperature.
-        if self.n_critic_updates % self.preset.policy_delay != 0:
+        if self.n_critic_updates % self.policy_delay != 0:
             return
         for _ in range(self.preset.actor_steps_per_round):
             states = policy.backbone(batch.observations)[:, :-1]  # the backbone moved with the step before
