@@ -16,13 +16,14 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from reproduce import PAPER_CURVES, read_columns  # noqa: E402
+from reproduce import paper_curve  # noqa: E402
 from train_curve import METHODS  # noqa: E402
 
 from sb3_apple.common.callbacks import evaluate_active_perception, evaluation_env_id  # noqa: E402
 from sb3_apple.common.vec_env import make_active_perception_vec_env  # noqa: E402
 
-PAPER_VEC_FILES = {"accuracy": "eval_acc_vec.csv", "correct_label_prob": "eval_clp_vec.csv"}
+# The paper's per-glance curves of the final policy, by metric (read through reproduce.py's name mapping)
+PAPER_VEC_FILES = {"accuracy": "eval_acc_vec", "correct_label_prob": "eval_clp_vec"}
 
 
 def glance_curves(model, env_id: str, num_episodes: int) -> dict[str, np.ndarray]:
@@ -63,10 +64,9 @@ def main() -> None:
     figure, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.6))
     for axis, (metric, values) in zip(np.atleast_1d(axes), curves.items()):
         axis.plot(steps, values, marker="o", label=f"{args.method} (ours)")
-        paper = PAPER_CURVES / args.env / args.method / PAPER_VEC_FILES[metric]
-        if paper.exists():
-            curve = read_columns(paper)
-            axis.plot(curve["x"], curve["y_mean"], linestyle="--", label=f"{args.method} (paper)")
+        paper = paper_curve(args.env, args.method, PAPER_VEC_FILES[metric])  # MHSB-v0: HAMTactileClassification-v0's
+        if paper is not None:
+            axis.plot(paper["x"], paper["y_mean"], linestyle="--", label=f"{args.method} (paper)")
         axis.set_xlabel("glances")
         axis.set_ylabel(metric)
         axis.grid(alpha=0.3)

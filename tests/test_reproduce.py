@@ -76,10 +76,18 @@ def test_plot_glances(tmp_path):
     AppleCrossQ("CircleSquare-v0", n_envs=2, seed=0).save(tmp_path / "model")
     command = [sys.executable, str(BENCHMARKS / "plot_glances.py"), "--model", str(tmp_path / "model.zip"),
                "--env", "CircleSquare-v0", "--episodes", "8", "--out", str(tmp_path / "glances")]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert result.returncode == 0, result.stderr
     table = np.loadtxt(tmp_path / "glances.csv", delimiter=",", skiprows=1)
     assert table.shape == (16, 3) and (tmp_path / "glances.png").exists()
+
+
+def test_paper_curves_of_mhsb_are_found_under_the_papers_name():
+    sys.path.insert(0, str(BENCHMARKS))
+    from reproduce import paper_curve
+
+    assert paper_curve("MHSB-v0", "crossq", "eval_final") is not None  # filed as HAMTactileClassification-v0
 
 
 def test_a_run_trained_by_another_process_is_refused(tmp_path):
