@@ -496,3 +496,24 @@ def test_sb3_hyperparameter_attributes_take_effect_or_refuse():
         sac.ent_coef = 0.1
     with pytest.raises(ValueError, match="target_update_interval=2 is not supported"):
         sac.target_update_interval = 2
+
+
+def test_progress_lines_name_the_run_and_estimate_the_time_left_from_the_schedule():
+    import io
+
+    from sb3_apple.common.progress import ProgressCallback
+
+    stream = io.StringIO()  # not a terminal: plain lines
+    model = AppleCrossQ("CircleSquare-v0", **{**SMALL, "learning_starts": 96}, schedule_horizon=100_000)
+    model.learn(192, callback=ProgressCallback(print_every=64, stream=stream))
+    lines = stream.getvalue().splitlines()
+    assert lines[0] == "AppleCrossQ CircleSquare-v0: env steps 0 -> 192"
+    warm_up, training = lines[1], lines[-1]
+    assert "phase warm-up" in warm_up and "eta ?" in warm_up  # the updates' cost is not measured yet
+    assert "phase training" in training and "acc " in training and "eta ?" not in training
+    assert model.remaining_updates(model.num_timesteps) == 0
+    # 1,000 more steps early in the CrossQ schedule: the UTD ramps from 0.25 by 3.25 over 45K of the 100K steps
+    now, slope = model.num_timesteps, 3.25 / 45_000
+    expected = 0.25 * 1000 + 0.5 * slope * ((now + 1000) ** 2 - now**2)
+    assert model.remaining_updates(now + 1000) == pytest.approx(expected)
+    assert model.remaining_updates(100_000) > model.remaining_updates(50_000)

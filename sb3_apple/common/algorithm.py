@@ -26,6 +26,7 @@ from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
 from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
 from sb3_apple.common.history import EpisodeHistory, batch_observation
 from sb3_apple.common.presets import DEFAULT_N_ENVS, ApplePreset, get_preset
+from sb3_apple.common.progress import ProgressCallback
 from sb3_apple.common.schedules import UpdateAccumulator, cumulative_updates, learning_rate_factor, linear_ramp
 from sb3_apple.common.torch_layers import uses_vision_encoder
 from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env, sb3_wrap_env
@@ -155,6 +156,7 @@ class AppleAlgorithm:
         self.vit_kwargs = vit_kwargs
         self.update_accumulator = UpdateAccumulator()
         self.n_critic_updates = 0
+        self.update_seconds = 0.0  # time spent in updates, for the progress report's ETA
         self._pending_reset_steps = 0
         self.episode_metrics: deque[dict[str, np.ndarray]] = deque(maxlen=EPISODE_STATS_WINDOW)
         self._running_metrics: list[list[dict[str, float]]] = []
@@ -238,14 +240,27 @@ class AppleAlgorithm:
         if self.replay_buffer is None:
             self.replay_buffer = self._make_replay_buffer()
         apply_torch_threads(self.torch_threads, self.device)
+        if progress_bar:  # ours: labelled, with an ETA from the UTD schedule, and plain lines when not on a terminal
+            callback = [ProgressCallback(), *(callback if isinstance(callback, list) else [callback] if callback else [])]
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
             log_interval=log_interval,
             tb_log_name=tb_log_name or type(self).__name__,
             reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
+            progress_bar=False,
         )
+
+    def remaining_updates(self, end_step: int) -> float:
+        """Critic updates that the UTD schedule still makes from now to ``end_step`` env steps."""
+        preset, horizon = self.preset, max(1, self.schedule_horizon or 1)
+
+        def made_by(step: float) -> float:
+            return cumulative_updates(preset.initial_utd, preset.final_utd, preset.utd_ramp_fraction,
+                                      step / horizon, horizon)
+
+        start = max(self.num_timesteps, self.learning_starts)
+        return max(0.0, made_by(end_step) - made_by(start)) if end_step > start else 0.0
 
     def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
         previous_observation = self._last_obs
@@ -557,6 +572,7 @@ class AppleAlgorithm:
             self._raise_if_not_finite(name, value)
             self.logger.record(f"train/{name}", value)
         self._n_updates += num_updates
+        self.update_seconds += seconds
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/ent_coef", float(self.log_ent_coef.exp().item()))
         self.logger.record("train/utd", self.current_utd())
