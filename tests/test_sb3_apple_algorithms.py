@@ -517,3 +517,16 @@ def test_progress_lines_name_the_run_and_estimate_the_time_left_from_the_schedul
     expected = 0.25 * 1000 + 0.5 * slope * ((now + 1000) ** 2 - now**2)
     assert model.remaining_updates(now + 1000) == pytest.approx(expected)
     assert model.remaining_updates(100_000) > model.remaining_updates(50_000)
+
+
+def test_gymnasium_async_vector_envs_train_like_their_sync_twin():
+    buffers = {}
+    for mode in ("sync", "async"):
+        env = gym.make_vec("CircleSquare-v0", num_envs=2, vectorization_mode=mode)
+        model = AppleCrossQ(env, learning_starts=10_000, batch_size=4, seed=0)
+        model.learn(96)
+        buffers[mode] = model.replay_buffer
+        env.close()
+    assert buffers["async"].num_episodes == buffers["sync"].num_episodes > 0
+    for name, tensor in buffers["sync"]._storage().items():
+        torch.testing.assert_close(buffers["async"]._storage()[name], tensor, msg=name)

@@ -22,7 +22,21 @@ def _find_attribute(env: Any, name: str) -> Any:
             return env.envs[0].get_wrapper_attr(name)
         except AttributeError:
             pass
+    if isinstance(env, gym.vector.AsyncVectorEnv):
+        return _probe(env).get_wrapper_attr(name)
     raise AttributeError(name)
+
+
+def _probe(env: gym.vector.AsyncVectorEnv) -> gym.Env:
+    """One env of an async vector env's spec, built in this process once: its envs live in worker processes (and
+    its ``get_attr`` would call a callable ``loss_fn`` there), so the protocol is read off this one."""
+    if getattr(env, "_apple_probe", None) is None:
+        if env.spec is None:
+            raise AttributeError("an AsyncVectorEnv without a spec: build it with gym.make_vec(id, ...)")
+        # The vector spec's kwargs add make_vec's own arguments to the registered ones, which make adds itself.
+        own = {"num_envs", "vectorization_mode", "vector_kwargs", "wrappers", *gym.spec(env.spec.id).kwargs}
+        env._apple_probe = gym.make(env.spec.id, **{k: v for k, v in env.spec.kwargs.items() if k not in own})
+    return env._apple_probe
 
 
 def _max_episode_steps(env: Any) -> int | None:
@@ -36,6 +50,8 @@ def _max_episode_steps(env: Any) -> int | None:
             continue
     if isinstance(env, gym.vector.SyncVectorEnv):
         return _max_episode_steps(env.envs[0])
+    if isinstance(env, gym.vector.AsyncVectorEnv):
+        return _max_episode_steps(_probe(env))
     vector_env = getattr(getattr(env, "unwrapped", env), "vector_env", None)  # our single-env view
     if vector_env is not None:
         return _max_episode_steps(vector_env)
@@ -191,8 +207,8 @@ def make_active_perception_vec_env(
     if isinstance(env, VecEnv):
         raise TypeError(
             f"{type(env).__name__} keeps its envs in other processes, where the dict actions {{'action', "
-            "'prediction'}} and the loss_fn cannot reach them; pass a DummyVecEnv, a gymnasium vector env (e.g. "
-            "gym.make_vec(..., vectorization_mode='async')) or the env id instead."
+            "'prediction'}} and the loss_fn cannot reach them; pass gym.make_vec(id, num_envs, "
+            "vectorization_mode='async') for envs in worker processes, a DummyVecEnv, or the env id instead."
         )
     raise TypeError(f"Expected an env id, a gymnasium env or vector env, got {type(env).__name__}.")
 
