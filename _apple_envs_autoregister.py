@@ -13,16 +13,20 @@ import warnings
 
 class _RegisterAfterGymnasium(importlib.abc.MetaPathFinder):
     def find_spec(self, fullname, path, target=None):
+        # Every lookup gets a wrapped spec until gymnasium has actually been executed: a lookup that imports nothing
+        # (``importlib.util.find_spec("gymnasium")``) must not use the hook up.
         if fullname != "gymnasium":
             return None
-        sys.meta_path.remove(self)
         spec = importlib.machinery.PathFinder.find_spec(fullname, path)
         if spec is None or spec.loader is None:
             return spec
         exec_gymnasium = spec.loader.exec_module
+        finder = self
 
         def exec_and_register(module):
             exec_gymnasium(module)
+            if finder in sys.meta_path:
+                sys.meta_path.remove(finder)
             try:
                 import apple_envs  # noqa: F401  (registers on import)
             except Exception as error:  # a broken install must not break every gymnasium user

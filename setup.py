@@ -1,14 +1,20 @@
-import os
-import sys
-import sysconfig
+import shutil
 from pathlib import Path
 
 from setuptools import find_packages, setup
+from setuptools.command.build_py import build_py
 
 HERE = Path(__file__).parent
-# Gymnasium 1.x has no plugin entry points, so apple_envs.pth (installed into site-packages, for regular and editable
-# installs alike) registers our env ids whenever gymnasium is imported; see _apple_envs_autoregister.py.
-SITE_PACKAGES = os.path.relpath(sysconfig.get_path("purelib"), sys.prefix)
+
+
+class BuildWithPthHook(build_py):
+    """Put apple_envs.pth at the root of the build, so that the wheel installs it into site-packages itself, for
+    whichever Python and platform installs it. Gymnasium 1.x has no plugin entry points; this hook registers our env
+    ids whenever gymnasium is imported (see _apple_envs_autoregister.py). Editable installs do not get it."""
+
+    def run(self) -> None:
+        super().run()
+        shutil.copy(HERE / "apple_envs.pth", Path(self.build_lib) / "apple_envs.pth")
 
 setup(
     name="sb3-apple",
@@ -21,7 +27,7 @@ setup(
     packages=find_packages(include=["sb3_apple", "sb3_apple.*", "apple_envs", "apple_envs.*"]),
     py_modules=["_apple_envs_autoregister"],
     package_data={"apple_envs": ["version.txt"]},
-    data_files=[(SITE_PACKAGES, ["apple_envs.pth"])],
+    cmdclass={"build_py": BuildWithPthHook},
     # The lower bounds are the versions the test suite was run with.
     install_requires=[
         "torch>=2.15",

@@ -1,9 +1,11 @@
 """The ap_gym protocol, checked on every registered id."""
 
 import json
+import os
 import subprocess
 import sys
 from importlib import metadata
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -215,6 +217,26 @@ def _installed_non_editable() -> bool:
 def test_gym_make_works_without_importing_apple_envs():
     code = "import gymnasium as gym; env = gym.make('CircleSquare-v0'); print(type(env.unwrapped).__module__)"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == "apple_envs.core"
+
+
+@pytest.mark.parametrize(
+    "code",
+    [
+        # the .pth hook's module, after a lookup that imports nothing (which used to use the one-shot hook up)
+        "import _apple_envs_autoregister, importlib.util; importlib.util.find_spec('gymnasium'); "
+        "import gymnasium as gym; env = gym.make('CircleSquare-v0')",
+        # gymnasium's own routes, which need no hook
+        "import gymnasium as gym; env = gym.make('apple_envs:CircleSquare-v0')",
+        "import gymnasium as gym, apple_envs; gym.register_envs(apple_envs); env = gym.make('CircleSquare-v0')",
+    ],
+)
+def test_every_documented_registration_route_makes_our_env(code):
+    root = Path(__file__).resolve().parents[1]
+    environment = {**os.environ, "PYTHONPATH": str(root), "OMP_NUM_THREADS": "1"}
+    result = subprocess.run([sys.executable, "-c", code + "; print(type(env.unwrapped).__module__)"],
+                            capture_output=True, text=True, env=environment, cwd=root, timeout=120)
+    assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "apple_envs.core"
 
 
