@@ -25,17 +25,17 @@ from typing import Any
 DEFAULT_N_ENVS = 4
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ApplePreset:
     """Hyperparameters of one algorithm/encoder combination (see the module docstring for their sources)."""
 
-    actor_learning_rate: float
-    critic_learning_rate: float
-    lr_schedule: str  # "constant" or "cosine"
-    lr_warmup_fraction: float
-    initial_utd: float
-    final_utd: float
-    utd_ramp_fraction: float
+    actor_learning_rate: float  # of the actor/prediction optimizer (backbone, actor and prediction heads)
+    critic_learning_rate: float  # of the critic optimizer (backbone, Q-networks) and the entropy temperature
+    lr_schedule: str  # "constant" or "cosine" (linear warm-up, then cosine decay to 0 at the end of the run)
+    lr_warmup_fraction: float  # share of the run that the cosine schedule's warm-up takes
+    initial_utd: float  # critic updates per env step at the start of the run
+    final_utd: float  # ... at the end of the ramp, and after it
+    utd_ramp_fraction: float  # share of the run over which the UTD ratio ramps linearly from initial to final
     batch_size: int  # episodes per update
     critic_norm: str  # of the critics' hidden layers: "batch_norm", "batch_renorm", "layer_norm" or "none"
     critic_input_norm: str | None = None  # of the critics' inputs; None: critic_norm
@@ -67,12 +67,23 @@ class ApplePreset:
         return asdict(self)
 
 
+# CrossQ runs its vision-encoder hyperparameters with and without images (see the module docstring).
+_CROSSQ = ApplePreset(
+    actor_learning_rate=3e-4, critic_learning_rate=6e-5, lr_schedule="constant", lr_warmup_fraction=0.0,
+    initial_utd=0.25, final_utd=3.5, utd_ramp_fraction=0.45, batch_size=8, critic_norm="batch_norm",
+)
 PRESETS: dict[tuple[str, bool], ApplePreset] = {
     # (algorithm, has_vision): the transformer backbone
-    ("sac", False): ApplePreset(5e-5, 5e-4, "constant", 0.0, 0.75, 4.0, 0.9, batch_size=32, critic_norm="none"),
-    ("sac", True): ApplePreset(5e-4, 5e-5, "cosine", 0.15, 0.25, 1.5, 0.4, batch_size=8, critic_norm="batch_renorm"),
-    ("crossq", False): ApplePreset(3e-4, 6e-5, "constant", 0.0, 0.25, 3.5, 0.45, batch_size=8, critic_norm="batch_norm"),
-    ("crossq", True): ApplePreset(3e-4, 6e-5, "constant", 0.0, 0.25, 3.5, 0.45, batch_size=8, critic_norm="batch_norm"),
+    ("sac", False): ApplePreset(
+        actor_learning_rate=5e-5, critic_learning_rate=5e-4, lr_schedule="constant", lr_warmup_fraction=0.0,
+        initial_utd=0.75, final_utd=4.0, utd_ramp_fraction=0.9, batch_size=32, critic_norm="none",
+    ),
+    ("sac", True): ApplePreset(
+        actor_learning_rate=5e-4, critic_learning_rate=5e-5, lr_schedule="cosine", lr_warmup_fraction=0.15,
+        initial_utd=0.25, final_utd=1.5, utd_ramp_fraction=0.4, batch_size=8, critic_norm="batch_renorm",
+    ),
+    ("crossq", False): _CROSSQ,
+    ("crossq", True): _CROSSQ,
 }
 
 
@@ -82,20 +93,28 @@ PRESETS: dict[tuple[str, bool], ApplePreset] = {
 _LSTM = dict(critic_skip_connection=False)
 LSTM_PRESETS: dict[tuple[str, bool], ApplePreset] = {
     ("sac", False): ApplePreset(
-        1.432875888690191e-06, 2.4080346198693034e-04, "constant", 0.0, 2.324022838681513, 4.749407234489045, 1.0,
+        actor_learning_rate=1.432875888690191e-06, critic_learning_rate=2.4080346198693034e-04,
+        lr_schedule="constant", lr_warmup_fraction=0.0,
+        initial_utd=2.324022838681513, final_utd=4.749407234489045, utd_ramp_fraction=1.0,
         batch_size=32, critic_norm="none", max_grad_norm=41.01203711786277, **_LSTM,
     ),
     ("sac", True): ApplePreset(
-        1.8924232663732112e-04, 4.085511215266315e-04, "constant", 0.0, 0.3295780080523606, 0.4586235468898557, 0.5,
+        actor_learning_rate=1.8924232663732112e-04, critic_learning_rate=4.085511215266315e-04,
+        lr_schedule="constant", lr_warmup_fraction=0.0,
+        initial_utd=0.3295780080523606, final_utd=0.4586235468898557, utd_ramp_fraction=0.5,
         batch_size=8, critic_norm="none", max_grad_norm=7989.072049990323, **_LSTM,
     ),
     ("crossq", False): ApplePreset(
-        3.996343128179805e-06, 8.605766697725939e-05, "constant", 0.0, 3.1855833418690715, 0.6151014585301664, 1.0,
+        actor_learning_rate=3.996343128179805e-06, critic_learning_rate=8.605766697725939e-05,
+        lr_schedule="constant", lr_warmup_fraction=0.0,
+        initial_utd=3.1855833418690715, final_utd=0.6151014585301664, utd_ramp_fraction=1.0,
         batch_size=32, critic_norm="layer_norm", critic_input_norm="batch_norm", max_grad_norm=0.10003437013029032,
         **_LSTM,
     ),
     ("crossq", True): ApplePreset(
-        1.0649358677717924e-05, 6.921291606875922e-06, "constant", 0.0, 1.4721575187452722, 3.008177767510731, 0.5,
+        actor_learning_rate=1.0649358677717924e-05, critic_learning_rate=6.921291606875922e-06,
+        lr_schedule="constant", lr_warmup_fraction=0.0,
+        initial_utd=1.4721575187452722, final_utd=3.008177767510731, utd_ramp_fraction=0.5,
         batch_size=8, critic_norm="layer_norm", critic_input_norm="batch_norm", max_grad_norm=6329.489931820099,
         **_LSTM,
     ),
