@@ -1,10 +1,10 @@
 """Train AppleCrossQ on CircleSquare, then print the evaluation accuracy it reached.
 
-    python examples/quickstart.py                   # 50K env steps on the paper's 250K-step schedule
+    python examples/quickstart.py                   # 75K env steps on the paper's 250K-step schedule
     python examples/quickstart.py --steps 250000    # the paper's full run
 
 The schedules (UTD ratio, learning rates) run over the paper's 250K steps whatever --steps is, so a shorter run is
-the first part of the paper's curve (at 50K steps the paper's CrossQ reaches a final accuracy of about 0.71).
+the first part of the paper's curve (at 75K steps the paper's CrossQ reaches a final accuracy of about 0.87).
 """
 
 import argparse
@@ -16,7 +16,7 @@ from sb3_apple.common.vec_env import make_active_perception_vec_env
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=50_000, help="env steps to train for")
+    parser.add_argument("--steps", type=int, default=75_000, help="env steps to train for")
     parser.add_argument("--schedule-steps", type=int, default=250_000, help="horizon of the UTD/LR schedules")
     parser.add_argument("--eval-episodes", type=int, default=500)
     parser.add_argument("--seed", type=int, default=0)
