@@ -35,6 +35,8 @@ def main() -> None:
     parser.add_argument("--learning-starts", type=int, default=5000)
     parser.add_argument("--buffer-size", type=int, default=None, help="transitions (default: the preset's 3M)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch CPU threads (default 1: more gain little on small boxes and lose much when shared)")
     args = parser.parse_args()
 
     algorithm = ALGORITHMS[args.algorithm]
@@ -53,6 +55,7 @@ def main() -> None:
             seed=args.seed,
             **extra,
         )
+    model.torch_threads = args.threads  # learn() applies it
     callbacks = [
         # Evaluates on TactileMNIST-test-v0: digits the agent never trains on.
         AppleEvalCallback(ENV_ID, args.eval_every, args.eval_episodes, log_path=args.out / "eval.csv"),
