@@ -83,11 +83,16 @@ def test_plot_glances(tmp_path):
     assert table.shape == (16, 3) and (tmp_path / "glances.png").exists()
 
 
-def test_paper_curves_of_mhsb_are_found_under_the_papers_name():
+def test_paper_curves_of_mhsb_are_found_under_the_papers_name(tmp_path, monkeypatch):
     sys.path.insert(0, str(BENCHMARKS))
-    from reproduce import paper_curve
+    import reproduce
 
-    assert paper_curve("MHSB-v0", "crossq", "eval_final") is not None  # filed as HAMTactileClassification-v0
+    folder = tmp_path / "HAMTactileClassification-v0" / "crossq"
+    folder.mkdir(parents=True)
+    (folder / "eval_acc_vec.csv").write_text("x,y_mean,y_std\n0,0.5,0.1\n1,0.9,0.1\n")
+    monkeypatch.setattr(reproduce, "PAPER_CURVES", tmp_path)
+    curve = reproduce.paper_curve("MHSB-v0", "crossq", "eval_acc_vec")  # filed under the paper's name
+    np.testing.assert_array_equal(curve["y_mean"], [0.5, 0.9])
 
 
 def test_a_run_trained_by_another_process_is_refused(tmp_path):
