@@ -530,3 +530,31 @@ def test_gymnasium_async_vector_envs_train_like_their_sync_twin():
     assert buffers["async"].num_episodes == buffers["sync"].num_episodes > 0
     for name, tensor in buffers["sync"]._storage().items():
         torch.testing.assert_close(buffers["async"]._storage()[name], tensor, msg=name)
+
+
+def test_two_resumes_of_one_checkpoint_continue_alike(tmp_path):
+    from sb3_apple.common.callbacks import load_checkpoint, save_checkpoint
+
+    model = AppleCrossQ("CircleSquare-v0", **SMALL)
+    model.learn(96)
+    save_checkpoint(model, tmp_path / "ckpt", save_replay_buffer=True)
+    runs = []
+    for draw in range(2):
+        torch.manual_seed(draw)  # whatever the process drew in between must not matter
+        np.random.seed(draw)
+        resumed = load_checkpoint(AppleCrossQ, tmp_path / "ckpt")
+        resumed.set_env(make_active_perception_vec_env("CircleSquare-v0", 2))  # fresh envs, as a restarted script has
+        resumed.learn(64, reset_num_timesteps=False)
+        runs.append((resumed.replay_buffer.base_rewards.clone(), [p.detach().clone() for p in resumed.policy.parameters()]))
+    torch.testing.assert_close(runs[0][0], runs[1][0], rtol=0, atol=0)  # the same episodes
+    for first, second in zip(runs[0][1], runs[1][1]):
+        torch.testing.assert_close(first, second, rtol=0, atol=0)  # the same updates
+
+
+def test_load_restores_the_random_streams_of_the_saved_run(tmp_path):
+    model = AppleCrossQ("CircleSquare-v0", **SMALL)
+    model.save(tmp_path / "model")
+    expected = (torch.rand(3), np.random.rand(3))  # what the saved run would draw next
+    AppleCrossQ.load(tmp_path / "model")  # SB3 reseeds with the run's seed while it loads; then the states return
+    torch.testing.assert_close(torch.rand(3), expected[0])
+    np.testing.assert_array_equal(np.random.rand(3), expected[1])

@@ -264,6 +264,10 @@ class AppleAlgorithm:
 
     def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
         previous_observation = self._last_obs
+        if previous_observation is None and self.num_timesteps > 0 and self.seed is not None and self.env is not None:
+            # A resumed run resets fresh envs: seed them from the run's seed and step, so that every resume of one
+            # checkpoint continues alike.
+            self.env.seed(int(np.random.SeedSequence([self.seed, self.num_timesteps]).generate_state(1)[0]))
         result = super()._setup_learn(*args, **kwargs)
         if self._last_obs is not previous_observation or self._rollout_state is None:
             # SB3 reset the envs: the episodes that were running (e.g. in a checkpoint) are gone.
@@ -580,14 +584,27 @@ class AppleAlgorithm:
 
     # -------------------------------------------------------------------------------------------- saving/loading
     def save(self, path: str | os.PathLike, exclude: Any = None, include: Any = None) -> None:
-        """Save atomically: a complete file appears under ``path`` or nothing changes."""
+        """Save atomically: a complete file appears under ``path`` or nothing changes. The file carries the random
+        generators' states (torch, numpy), which :meth:`load` restores, so that a resumed run draws what the saved
+        one would have drawn next."""
         self._saved_by = type(self).__name__
+        self._rng_states = {"torch": torch.get_rng_state().numpy(), "numpy": np.random.get_state()}
+        if self.device.type == "cuda":
+            self._rng_states["cuda"] = torch.cuda.get_rng_state(self.device).numpy()
         save_atomically(super().save, path, exclude=exclude, include=include)
 
     @classmethod
     def load(cls, path: str | os.PathLike, env: Any = None, **kwargs: Any) -> AppleAlgorithm:
-        """SB3's ``load``, with one clear ``ValueError`` naming the file for a damaged file or one of another class."""
-        return load_checked(cls, super().load, path, env=env, **kwargs)
+        """SB3's ``load``, with one clear ``ValueError`` naming the file for a damaged file or one of another class,
+        and the random generators' states of the saved run restored (SB3's load reseeds them with the run's seed)."""
+        model = load_checked(cls, super().load, path, env=env, **kwargs)
+        states = getattr(model, "_rng_states", None)
+        if states:
+            torch.set_rng_state(torch.from_numpy(states["torch"]))
+            np.random.set_state(states["numpy"])
+            if "cuda" in states and model.device.type == "cuda":
+                torch.cuda.set_rng_state(torch.from_numpy(states["cuda"]), model.device)
+        return model
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "actor", "critic", "_rollout_state", "_train_stats", "_running_metrics"]
