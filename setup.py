@@ -26,7 +26,7 @@ setup(
     python_requires=">=3.10",
     packages=find_packages(include=["sb3_apple", "sb3_apple.*", "apple_envs", "apple_envs.*"]),
     py_modules=["_apple_envs_autoregister"],
-    package_data={"apple_envs": ["version.txt"]},
+    package_data={"apple_envs": ["version.txt", "py.typed"], "sb3_apple": ["py.typed"]},
     cmdclass={"build_py": BuildWithPthHook},
     # The lower bounds are the versions the test suite was run with.
     install_requires=[
@@ -46,7 +46,7 @@ setup(
         "rich>=15.0",  # with tqdm: SB3's progress bar
     ],
     extras_require={
-        "test": ["pytest>=9.2", "matplotlib>=3.11", "imageio>=2.38", "imageio-ffmpeg>=0.8", "h5py>=3.16"],
+        "test": ["pytest>=9.2", "ruff>=0.17", "matplotlib>=3.11", "imageio>=2.38", "imageio-ffmpeg>=0.8", "h5py>=3.16"],
         "hdf5": ["h5py>=3.16"],  # HAM's objects.hdf5 for MHSB
         "taxim": ["taxim[jax-cpu]>=1.4.1"],  # sensor="taxim"
         "benchmarks": ["matplotlib>=3.11"],

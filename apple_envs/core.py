@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -104,7 +104,7 @@ def validate_action(
     inner_action = np.clip(inner_action, inner_space.low, inner_space.high)
     if not has_prediction(action_space.prediction_space):
         # Whatever stands in for "no prediction" (None, (), an empty array) is accepted and normalized.
-        return inner_action, np.zeros(batch_shape + (0,), dtype=np.float32)
+        return inner_action, np.zeros((*batch_shape, 0), dtype=np.float32)
     prediction = _checked_box_value("prediction", action["prediction"], action_space.prediction_space, batch_shape)
     return inner_action, prediction
 
@@ -200,7 +200,7 @@ class ActivePerceptionVectorEnv(VectorProtocolSpaces, gym.vector.VectorEnv, ABC)
     :meth:`_prediction_target`; this class validates actions, scores predictions, builds ``info`` and autoresets.
     """
 
-    metadata: dict[str, Any] = {
+    metadata: ClassVar[dict[str, Any]] = {
         "render_modes": ["rgb_array"],
         "render_fps": 4,
         "autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP,

@@ -37,7 +37,7 @@ def draw_sensor_trail(
     """
     if len(past_boxes) > 0:
         overlay = frame.copy()
-        for box, quality in zip(np.round(past_boxes).astype(int), past_qualities):
+        for box, quality in zip(np.round(past_boxes).astype(int), past_qualities, strict=False):
             cv2.rectangle(overlay, (box[0], box[1]), (box[2], box[3]), confidence_color(quality), thickness=-1)
         frame = cv2.addWeighted(overlay, trail_opacity, frame, 1.0 - trail_opacity, 0.0)
     box = np.round(current_box).astype(int)

@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from reproduce import paper_curve  # noqa: E402
-from train_curve import METHODS  # noqa: E402
+from reproduce import paper_curve
+from train_curve import METHODS
 
-from sb3_apple.common.callbacks import evaluate_active_perception, evaluation_env_id  # noqa: E402
-from sb3_apple.common.vec_env import make_active_perception_vec_env  # noqa: E402
+from sb3_apple.common.callbacks import evaluate_active_perception, evaluation_env_id
+from sb3_apple.common.vec_env import make_active_perception_vec_env
 
 # The paper's per-glance curves of the final policy, by metric (read through reproduce.py's name mapping)
 PAPER_VEC_FILES = {"accuracy": "eval_acc_vec", "correct_label_prob": "eval_clp_vec"}
@@ -52,7 +52,7 @@ def main() -> None:
         raise SystemExit(f"{args.env} reports no classification metrics per glance.")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     steps = np.arange(len(next(iter(curves.values()))))
-    columns = [steps] + list(curves.values())
+    columns = [steps, *list(curves.values())]
     np.savetxt(args.out.with_suffix(".csv"), np.stack(columns, axis=1), delimiter=",",
                header=",".join(["glance", *curves]), comments="", fmt="%.6g")
 
@@ -62,7 +62,7 @@ def main() -> None:
     import matplotlib.pyplot as plt
 
     figure, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.6))
-    for axis, (metric, values) in zip(np.atleast_1d(axes), curves.items()):
+    for axis, (metric, values) in zip(np.atleast_1d(axes), curves.items(), strict=False):
         axis.plot(steps, values, marker="o", label=f"{args.method} (ours)")
         paper = paper_curve(args.env, args.method, PAPER_VEC_FILES[metric])  # MHSB-v0: HAMTactileClassification-v0's
         if paper is not None:

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from train_curve import METHODS, parse_overrides, train_run  # noqa: E402
+from train_curve import METHODS, parse_overrides, train_run
 
 PAPER_CURVES = Path(__file__).resolve().parents[2] / "shared" / "reference" / "apple_paper_curves"
 # The paper's run length per env (its x axis ends there)
@@ -77,7 +77,7 @@ def write_curve(path: Path, x: np.ndarray, values: np.ndarray) -> None:
     temporary = path.with_name(path.name + ".tmp")
     with temporary.open("w") as file:
         file.write("x,y_mean,y_std\n")
-        for xi, mean, std in zip(x, values.mean(axis=0), values.std(axis=0)):
+        for xi, mean, std in zip(x, values.mean(axis=0), values.std(axis=0), strict=False):
             file.write(f"{xi:.18e},{mean:.18e},{std:.18e}\n")
     os.replace(temporary, path)
 
@@ -128,7 +128,7 @@ def plot(env: str, env_dir: Path, methods: list[str], metric: str) -> list[Path]
          if (path := env_dir / method / f"{name}.csv").exists()),
         default=0,
     )
-    for axis, (title, names) in zip(axes, panels):
+    for axis, (title, names) in zip(axes, panels, strict=False):
         for index, method in enumerate(methods):
             color = f"C{index}"
             for name in names:
@@ -218,7 +218,7 @@ def main() -> None:
         ray.get([remote.remote(*call) for call in run_args])
     elif args.jobs > 1:
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-            list(pool.map(train_run, *zip(*run_args)))
+            list(pool.map(train_run, *zip(*run_args, strict=False)))
     else:
         for call in run_args:
             train_run(*call)

@@ -5,7 +5,8 @@
 
 Writes ``<out>/curve.csv`` (one row per evaluation: the evaluation metrics on the ``-test`` env when one exists, and
 ``train_*``, the same metrics over the last 100 training episodes), the checkpoint ``<out>/checkpoint.json`` and the
-model and replay buffer (off-policy methods) that it names, TensorBoard logs under ``<out>/tb``, and ``<out>/done`` when the run has reached ``--steps``.
+model and replay buffer (off-policy methods) that it names, TensorBoard logs under ``<out>/tb``, and ``<out>/done``
+when the run has reached ``--steps``.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ import os
 import socket
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
+from collections.abc import Callable, Iterator
 
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 

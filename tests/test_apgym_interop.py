@@ -25,7 +25,7 @@ def _layout(value):
 
 
 def test_circle_square_matches_ap_gym(ap_gym_env):
-    ap_gym, theirs = ap_gym_env
+    _ap_gym, theirs = ap_gym_env
     ours = gym.make("apple_envs/CircleSquare-v0").unwrapped
     assert set(ours.observation_space.spaces) == set(theirs.observation_space.spaces)
     for key, space in theirs.observation_space.spaces.items():

@@ -27,7 +27,7 @@ def _parameters(module: torch.nn.Module) -> list[torch.Tensor]:
 
 
 def _changed(before: list[torch.Tensor], module: torch.nn.Module) -> bool:
-    return any(not torch.equal(a, b) for a, b in zip(before, module.parameters()))
+    return any(not torch.equal(a, b) for a, b in zip(before, module.parameters(), strict=False))
 
 
 @pytest.mark.parametrize("algorithm", [AppleRND, AppleGrid])

@@ -49,7 +49,7 @@ def test_random_and_malformed_actions(env_id):
     for _ in range(RANDOM_STEPS):
         action = env.action_space.sample()
         action["action"] = action["action"] * 3.0  # out of range: clipped, never an error
-        observation, reward, terminated, truncated, info = env.step(action)
+        observation, reward, _terminated, _truncated, info = env.step(action)
         assert env.observation_space.contains(observation), f"{env_id}: observation outside its space"
         assert np.all(np.isfinite(reward)), f"{env_id}: non-finite reward {reward}"
         for metric, values in info["prediction"]["metrics"].items():

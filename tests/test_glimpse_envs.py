@@ -126,12 +126,12 @@ def test_cifar10_env_reads_the_split(cifar_dir):
 
 def test_cifar10_bad_data_gives_clear_errors(tmp_path, monkeypatch):
     monkeypatch.delenv("APPLE_DATA_DIR", raising=False)
-    with pytest.raises(FileNotFoundError, match="APPLE_DATA_DIR.*data_batch_1.bin"):
+    with pytest.raises(FileNotFoundError, match=r"APPLE_DATA_DIR.*data_batch_1.bin"):
         gym.make("CIFAR10-v0")
     with pytest.raises(FileNotFoundError, match=r"\['test_batch.bin'\] are missing"):
         CIFAR10Images(tmp_path, split="test")
     (tmp_path / "test_batch.bin").write_bytes(b"\x00" * 3000)
-    with pytest.raises(ValueError, match="test_batch.bin is not a CIFAR-10 binary file.*3073"):
+    with pytest.raises(ValueError, match=r"test_batch.bin is not a CIFAR-10 binary file.*3073"):
         CIFAR10Images(tmp_path, split="test")
     write_cifar10_binary(tmp_path / "test_batch.bin", np.zeros((1, 32, 32, 3), np.uint8), np.array([12]))
     with pytest.raises(ValueError, match="label of 12"):

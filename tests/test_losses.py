@@ -11,7 +11,7 @@ from apple_envs.losses import CrossEntropyLoss, MSELoss, WeightedLoss, ZeroLoss
 @pytest.mark.parametrize("num_classes", [2, 10])
 def test_cross_entropy_numpy_and_torch_agree(batch_shape, num_classes):
     rng = np.random.default_rng(0)
-    logits = rng.normal(scale=3.0, size=batch_shape + (num_classes,))
+    logits = rng.normal(scale=3.0, size=(*batch_shape, num_classes))
     target = rng.integers(0, num_classes, size=batch_shape)
     loss_fn = CrossEntropyLoss(num_classes)
     numpy_loss = loss_fn.numpy(logits, target, batch_shape)

@@ -46,7 +46,7 @@ def test_discounted_advantages_match_the_textbook_and_respect_episode_ends():
 
 class RewardRecorder(BaseCallback):
     def _on_step(self) -> bool:
-        self.rewards = getattr(self, "rewards", []) + [self.locals["rewards"].copy()]
+        self.rewards = [*getattr(self, "rewards", []), self.locals["rewards"].copy()]
         return True
 
 
@@ -74,7 +74,7 @@ def test_ppo_trains_saves_and_loads(backbone, tmp_path):
     before = [p.detach().clone() for p in model.policy.parameters()]
     model.learn(128)
     assert model._n_updates > 0 and len(model.episode_metrics) >= 8
-    assert any(not torch.equal(a, b) for a, b in zip(before, model.policy.parameters()))
+    assert any(not torch.equal(a, b) for a, b in zip(before, model.policy.parameters(), strict=False))
     assert np.isfinite(model.logger.name_to_value["train/prediction_loss"])
     model.save(tmp_path / "ppo")
     loaded = ApplePPO.load(tmp_path / "ppo")

@@ -100,13 +100,13 @@ def test_seeded_determinism(env_id):
         runs.append((observations, rewards))
     (obs_a, rewards_a), (obs_b, rewards_b) = runs
     assert rewards_a == rewards_b
-    for a, b in zip(obs_a, obs_b):
+    for a, b in zip(obs_a, obs_b, strict=False):
         for key in a:
             np.testing.assert_array_equal(a[key], b[key])
     # Another seed starts other episodes (some tasks show nothing before the first touch, so compare the rollout).
     env = gym.make(env_id)
     other = [env.reset(seed=12)[0]] + [env.step(action)[0] for action in rollout_actions(env, 3, seed=5)]
-    assert not all(np.array_equal(o[key], a[key]) for o, a in zip(other, obs_a) for key in o)
+    assert not all(np.array_equal(o[key], a[key]) for o, a in zip(other, obs_a, strict=False) for key in o)
 
 
 @pytest.mark.parametrize("num_envs", [1, 3])
@@ -124,7 +124,7 @@ def test_make_vec_matches_single_envs(env_id, num_envs):
                 np.testing.assert_allclose(vector_obs[key][i], observation[key], atol=1e-6, err_msg=f"{key} @ {step}")
         action = vector_env.action_space.sample()
         action["action"] = rng.uniform(-1, 1, size=action["action"].shape).astype(np.float32)
-        vector_obs, vector_reward, vector_terminated, _, vector_info = vector_env.step(action)
+        vector_obs, vector_reward, vector_terminated, _, _vector_info = vector_env.step(action)
         if step == step_limit:
             # NEXT_STEP autoreset: the step after the last only starts the next episode and earns nothing
             np.testing.assert_array_equal(vector_reward, 0.0)
@@ -147,7 +147,7 @@ def test_sparse_variant_weights_only_the_last_step():
     while not terminated:
         action = env.action_space.sample()
         _, reward, terminated, _, info = env.step(action)
-        _, dense_reward, _, _, dense_info = dense.step(action)
+        _, _dense_reward, _, _, dense_info = dense.step(action)
         weight = info["prediction"]["target"]["weight"]
         assert weight == float(terminated)
         assert info["prediction"]["target"]["target"] == dense_info["prediction"]["target"]
@@ -189,7 +189,7 @@ def test_a_finite_prediction_whose_loss_overflows_a_float32_reward_is_refused(en
     _, reward, *_ = env.step(action)
     assert np.isfinite(reward).all()
     action["prediction"] = np.full_like(action["prediction"], 1e30)
-    with pytest.raises(ValueError, match="beyond what a float32 reward can hold.*diverged"):
+    with pytest.raises(ValueError, match=r"beyond what a float32 reward can hold.*diverged"):
         env.step(action)
 
 
@@ -197,7 +197,7 @@ def test_out_of_range_action_is_clipped():
     env = gym.make("CircleSquare-v0").unwrapped
     observation, _ = env.reset(seed=0)
     start = observation["glimpse_pos"].copy()
-    _, reward, _, _, info = env.step({"action": np.array([5.0, 0.0], np.float32), "prediction": np.zeros(2, np.float32)})
+    _, _reward, _, _, info = env.step({"action": np.array([5.0, 0.0], np.float32), "prediction": np.zeros(2, np.float32)})
     # clipped to (1, 0): a move of 0.2 along x (unless the border stops it) and a penalty of 1e-3 * 1
     assert info["base_reward"] == pytest.approx(-1e-3)
     moved = env.vector_env.positions[0] - start
@@ -263,7 +263,7 @@ def test_active_perception_wrapper_gives_a_plain_env_the_protocol():
     check_env(env, skip_render_check=True)
     observation, _ = env.reset(seed=0)
     assert set(observation) == {"observation", "time_step"} and observation["time_step"] == -1.0
-    observation, reward, _, truncated, info = env.step({"action": np.array([0.5], np.float32), "prediction": ()})
+    observation, reward, _, _truncated, info = env.step({"action": np.array([0.5], np.float32), "prediction": ()})
     assert reward == info["base_reward"] and info["prediction"]["loss"] == 0.0
     assert observation["time_step"] == pytest.approx(2 / 200 - 1)
     assert not has_prediction(env.prediction_space)
@@ -318,7 +318,7 @@ def test_a_single_env_written_on_active_perception_env():
     _, reward, _, _, info = env.step({"action": np.array([0.5], np.float32), "prediction": np.array([1.0, -1.0])})
     assert reward == pytest.approx(info["base_reward"] - info["prediction"]["loss"])
     assert info["prediction"]["loss"] == pytest.approx(float(env.loss_fn.numpy(np.array([1.0, -1.0]), env.coin)))
-    with pytest.raises(ValueError, match="'prediction'.*NaN"):
+    with pytest.raises(ValueError, match=r"'prediction'.*NaN"):
         env.step({"action": np.zeros(1, np.float32), "prediction": np.array([np.nan, 0.0])})
 
 

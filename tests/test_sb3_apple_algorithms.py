@@ -37,7 +37,7 @@ class RecordRewards(BaseCallback):
         for i, info in enumerate(infos):
             self.running[i].append((info["base_reward"], rewards[i]))
             if dones[i]:
-                base, reward = zip(*self.running[i])
+                base, reward = zip(*self.running[i], strict=False)
                 self.episodes[np.float32(base).tobytes()] = np.array(reward)
                 self.running[i] = []
         return True
@@ -97,8 +97,10 @@ def test_training_smoke_save_load_and_resume(algorithm, tmp_path):
     model.save(tmp_path / "model")
     assert (tmp_path / "model.zip").exists() and not list(tmp_path.glob("*.tmp"))
     loaded = algorithm.load(tmp_path / "model", env=model.env)
-    for (name, tensor), (_, loaded_tensor) in zip(model.policy.state_dict().items(), loaded.policy.state_dict().items()):
-        torch.testing.assert_close(tensor, loaded_tensor, msg=name)
+    original, restored = model.policy.state_dict(), loaded.policy.state_dict()
+    assert original.keys() == restored.keys()
+    for name, tensor in original.items():
+        torch.testing.assert_close(tensor, restored[name], msg=name)
     for key in ("step",):
         original = model.policy.critic_optimizer.state_dict()["state"][0][key]
         assert loaded.policy.critic_optimizer.state_dict()["state"][0][key] == original
@@ -224,7 +226,7 @@ def test_vision_preset_trains_on_tactile_mnist(algorithm, tmp_path):
     loaded = algorithm.load(tmp_path / "tactile")
     test_env = gym.make("TactileMNIST-test-v0")
     observation, _ = test_env.reset(seed=0)
-    action, state = loaded.predict(observation, deterministic=True)
+    action, _state = loaded.predict(observation, deterministic=True)
     assert test_env.action_space.contains(action)
 
 
@@ -261,8 +263,8 @@ def test_rnd_actions_ignore_the_observations_and_it_trains_the_predictor(tmp_pat
     actor_before = [p.clone() for p in model.policy.actor_head.parameters()]
     head_before = [p.clone() for p in model.policy.prediction_head.parameters()]
     model.learn(160)
-    assert all(torch.equal(a, b) for a, b in zip(actor_before, model.policy.actor_head.parameters()))
-    assert not all(torch.equal(a, b) for a, b in zip(head_before, model.policy.prediction_head.parameters()))
+    assert all(torch.equal(a, b) for a, b in zip(actor_before, model.policy.actor_head.parameters(), strict=False))
+    assert not all(torch.equal(a, b) for a, b in zip(head_before, model.policy.prediction_head.parameters(), strict=False))
     model.save(tmp_path / "rnd")
     assert not AppleRND.load(tmp_path / "rnd").trains_actor
 
@@ -413,7 +415,7 @@ def test_buffer_files_hold_the_filled_part_and_refuse_damage_and_pickles(tmp_pat
     damaged = bytearray(path.read_bytes())
     damaged[len(damaged) // 2] ^= 0xFF  # one flipped byte inside the stored arrays
     (tmp_path / "damaged.npz").write_bytes(bytes(damaged))
-    with pytest.raises(ValueError, match="damaged.npz"):
+    with pytest.raises(ValueError, match=r"damaged.npz"):
         fresh.load_replay_buffer(tmp_path / "damaged.npz")
 
     marker = tmp_path / "code_ran"
@@ -423,7 +425,7 @@ def test_buffer_files_hold_the_filled_part_and_refuse_damage_and_pickles(tmp_pat
             return (marker.write_text, ("yes",))
 
     (tmp_path / "crafted.pkl").write_bytes(pickle.dumps(Payload()))
-    with pytest.raises(ValueError, match="pickled buffer can run code.*trusted=True"):
+    with pytest.raises(ValueError, match=r"pickled buffer can run code.*trusted=True"):
         fresh.load_replay_buffer(tmp_path / "crafted.pkl")
     assert not marker.exists()
     with pytest.raises(ValueError, match="another env"):
@@ -436,21 +438,21 @@ def test_damaged_or_foreign_model_files_get_one_error_that_names_the_file(tmp_pa
     model = AppleCrossQ("CircleSquare-v0", **SMALL)
     model.save(tmp_path / "crossq")
     good = (tmp_path / "crossq.zip").read_bytes()
-    with pytest.raises(ValueError, match=r"crossq.zip holds an AppleCrossQ model: load it with AppleCrossQ.load, not AppleSAC"):
+    with pytest.raises(ValueError, match=r"crossq.zip holds an AppleCrossQ model: load it with AppleCrossQ.load, not"):
         AppleSAC.load(tmp_path / "crossq")
     (tmp_path / "truncated.zip").write_bytes(good[: len(good) // 2])
-    with pytest.raises(ValueError, match="truncated.zip is not a model file"):
+    with pytest.raises(ValueError, match=r"truncated.zip is not a model file"):
         AppleCrossQ.load(tmp_path / "truncated.zip")
     with zipfile.ZipFile(tmp_path / "crossq.zip") as source, zipfile.ZipFile(tmp_path / "partial.zip", "w") as target:
         for name in source.namelist():
             if name != "policy.optimizer.pth" and not name.endswith("optimizer.pth"):
                 target.writestr(name, source.read(name))
-    with pytest.raises(ValueError, match="partial.zip could not be loaded as AppleCrossQ"):
+    with pytest.raises(ValueError, match=r"partial.zip could not be loaded as AppleCrossQ"):
         AppleCrossQ.load(tmp_path / "partial.zip")
     with zipfile.ZipFile(tmp_path / "crossq.zip") as source, zipfile.ZipFile(tmp_path / "bad_json.zip", "w") as target:
         for name in source.namelist():
             target.writestr(name, b"{not json" if name == "data" else source.read(name))
-    with pytest.raises(ValueError, match="bad_json.zip is not a model file"):
+    with pytest.raises(ValueError, match=r"bad_json.zip is not a model file"):
         AppleCrossQ.load(tmp_path / "bad_json.zip")
     assert AppleCrossQ.load(tmp_path / "crossq").num_timesteps == 0
 
@@ -547,7 +549,7 @@ def test_two_resumes_of_one_checkpoint_continue_alike(tmp_path):
         resumed.learn(64, reset_num_timesteps=False)
         runs.append((resumed.replay_buffer.base_rewards.clone(), [p.detach().clone() for p in resumed.policy.parameters()]))
     torch.testing.assert_close(runs[0][0], runs[1][0], rtol=0, atol=0)  # the same episodes
-    for first, second in zip(runs[0][1], runs[1][1]):
+    for first, second in zip(runs[0][1], runs[1][1], strict=False):
         torch.testing.assert_close(first, second, rtol=0, atol=0)  # the same updates
 
 

@@ -118,7 +118,8 @@ def test_cpu_attention_and_its_backward_equal_the_textbook_formula(causal, share
     expected = (scores.softmax(-1) * keep) @ v
     torch.testing.assert_close(out, expected)
     grad = torch.randn_like(out)
-    for ours, textbook in zip(torch.autograd.grad(out, (q, k, v), grad), torch.autograd.grad(expected, (q, k, v), grad)):
+    ours_grads, textbook_grads = torch.autograd.grad(out, (q, k, v), grad), torch.autograd.grad(expected, (q, k, v), grad)
+    for ours, textbook in zip(ours_grads, textbook_grads, strict=True):
         torch.testing.assert_close(ours, textbook)
 
 
@@ -214,7 +215,7 @@ def test_adapter_resets_finished_envs_and_reports_targets():
     observation = env.reset()
     for step in range(16):
         action = {"action": np.zeros((2, 2), np.float32), "prediction": np.zeros((2, 2), np.float32)}
-        observation, reward, dones, infos = env.step(action)
+        observation, _reward, dones, infos = env.step(action)
         assert infos[0]["weight"] == float(step == 15)
     assert dones.all() and np.all(observation["time_step"] == -1.0)
     assert infos[0]["terminal_observation"]["time_step"] == 1.0
@@ -223,7 +224,7 @@ def test_adapter_resets_finished_envs_and_reports_targets():
 
 
 def test_plain_env_is_rejected_with_a_clear_error():
-    with pytest.raises(TypeError, match="not an active-perception env.*Dict\\(action=..., prediction=...\\)"):
+    with pytest.raises(TypeError, match=r"not an active-perception env.*Dict\(action=..., prediction=...\)"):
         make_active_perception_vec_env("Pendulum-v1", 1)
 
 

@@ -234,7 +234,7 @@ def mnist_dir(tmp_path) -> Path:
 
 def test_mnist_idx_loader_reads_gzipped_and_plain_files(mnist_dir):
     train_images, train_labels = obj.mnist_idx_digits(mnist_dir, "train")
-    test_images, test_labels = obj.mnist_idx_digits(mnist_dir, "test")
+    test_images, _test_labels = obj.mnist_idx_digits(mnist_dir, "test")
     assert train_images.shape == (6, 28, 28) and test_images.shape == (4, 28, 28)
     np.testing.assert_array_equal(train_labels, np.arange(6))
     env = TactileMNISTVectorEnv(2, split="test", mnist_dir=mnist_dir)
@@ -269,7 +269,7 @@ def test_idx_loader_refuses_labels_outside_the_digits_blank_images_and_huge_head
             obj.mnist_idx_digits(mnist_dir, "test")
     signed = struct.pack(">BBBB", 0, 0, 0x09, 1) + struct.pack(">I", 4) + np.array([0, -1, 2, 3], np.int8).tobytes()
     labels_path.write_bytes(signed)  # -1 would index class 9
-    with pytest.raises(ValueError, match="outside the digits 0..9 \\(e.g. -1 at index 1"):
+    with pytest.raises(ValueError, match=r"outside the digits 0..9 \(e.g. -1 at index 1"):
         obj.mnist_idx_digits(mnist_dir, "test")
     floats = struct.pack(">BBBB", 0, 0, 0x0D, 1) + struct.pack(">I", 4) + np.array([0, 1.5, 2, 3], ">f4").tobytes()
     labels_path.write_bytes(floats)
@@ -302,7 +302,7 @@ def test_mesh_folder_loader_feeds_the_same_pipeline(tmp_path):
     assert (box > 0).sum() * env.objects.resolution**2 == pytest.approx(0.03 * 0.02, rel=0.05)
 
     (tmp_path / "disc" / "broken.stl").write_bytes(b"solid nothing\nendsolid\n")
-    with pytest.raises(ValueError, match="broken.stl"):
+    with pytest.raises(ValueError, match=r"broken.stl"):
         obj.load_mesh_folder(tmp_path)
     with pytest.raises(FileNotFoundError, match="no meshes"):
         (tmp_path / "empty").mkdir()
@@ -322,7 +322,7 @@ def test_mesh_folder_loader_names_broken_stls_non_finite_vertices_and_units_mist
     bad.vertices[0, 0] = np.nan
     (folder / "box.stl").unlink()
     bad.export(folder / "nan.obj")
-    with pytest.raises(ValueError, match="nan.obj has vertices with NaN"):
+    with pytest.raises(ValueError, match=r"nan.obj has vertices with NaN"):
         obj.load_mesh_folder(tmp_path / "objects")
     (folder / "nan.obj").unlink()
     box.export(folder / "box.obj")
@@ -454,7 +454,8 @@ def test_mhsb_blocks_differ_locally_but_not_everywhere():
             assert np.abs(middle[a] - middle[b]).max() > 0.2, (a, b)
     # the ends of the travel see little of the feature, so touches there are ambiguous (what makes the task active)
     ends = table[:, 0].reshape(4, -1)
-    assert np.abs(ends - ends[:1]).mean() < np.abs(table[:, GRID_SIZE // 2].reshape(4, -1) - table[:1, GRID_SIZE // 2].reshape(1, -1)).mean()
+    middles = table[:, GRID_SIZE // 2].reshape(4, -1)
+    assert np.abs(ends - ends[:1]).mean() < np.abs(middles - middles[:1]).mean()
 
 
 @pytest.mark.skipif(importlib.util.find_spec("h5py") is None, reason="h5py is not installed")
@@ -481,7 +482,7 @@ def test_ham_hdf5_loader(tmp_path):
     path.write_bytes(b"not hdf5")
     with pytest.raises(ValueError, match="not an HDF5 file"):
         load_ham_objects(path)
-    with pytest.raises(FileNotFoundError, match="objects.hdf5"):
+    with pytest.raises(FileNotFoundError, match=r"objects.hdf5"):
         load_ham_objects(tmp_path / "missing" / "objects.hdf5")
 
 

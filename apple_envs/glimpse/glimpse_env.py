@@ -53,8 +53,8 @@ class GlimpseClassificationVectorEnv(ActivePerceptionVectorEnv):
     ## Action Space
     ``Dict(action=Box(-1, 1, (2,)), prediction=Box(-inf, inf, (K,)))``. The action moves the glimpse: it is projected
     into the unit disk (``action_mode="disk"``, ap_gym's code; ``"box"``: per axis, the paper's text) and scaled by
-    ``max_step_length`` in normalized coordinates, and the position is clipped to [-1, 1]. The prediction holds the logits of the K classes. (Without a prediction, the prediction space is the
-    empty ``Box(-1, 1, (0,))``.)
+    ``max_step_length`` in normalized coordinates, and the position is clipped to [-1, 1]. The prediction holds the
+    logits of the K classes. (Without a prediction, the prediction space is the empty ``Box(-1, 1, (0,))``.)
 
     ## Observation Space
     ``Dict(glimpse=Box(0, 1, (G, G, C), float32), glimpse_pos=Box(-1, 1, (2,)), time_step=Box(-1, 1, ()))``.

@@ -12,7 +12,7 @@ from __future__ import annotations
 import functools
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -86,7 +86,9 @@ def load_ham_objects(path: str | os.PathLike) -> tuple[np.ndarray, list[str]]:
         raise ImportError("Reading HAM's objects.hdf5 needs h5py: pip install sb3-apple[hdf5]") from None
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path} does not exist; expected HAM's objects.hdf5 (github.com/fleer/Haptic-Attention-Model).")
+        raise FileNotFoundError(
+            f"{path} does not exist; expected HAM's objects.hdf5 (github.com/fleer/Haptic-Attention-Model)."
+        )
     try:
         with h5py.File(path, "r") as file:
             names = sorted(file.keys())
@@ -97,7 +99,7 @@ def load_ham_objects(path: str | os.PathLike) -> tuple[np.ndarray, list[str]]:
     if not arrays:
         raise ValueError(f"{path} holds no datasets; expected {expected}.")
     tables = []
-    for name, array in zip(names, arrays):
+    for name, array in zip(names, arrays, strict=False):
         if array.ndim < 3 or array.shape[:2] != arrays[0].shape[:2] or int(np.prod(array.shape[2:])) != 256:
             raise ValueError(f"{path}: dataset {name!r} has shape {array.shape}; expected {expected}, all alike.")
         tables.append(array.reshape(*array.shape[:2], 16, 16))
@@ -132,7 +134,7 @@ class MHSBVectorEnv(ActivePerceptionVectorEnv):
     :param render_mode: ``None`` or ``"rgb_array"``.
     """
 
-    metadata = {**ActivePerceptionVectorEnv.metadata, "render_fps": 2}
+    metadata: ClassVar[dict[str, Any]] = {**ActivePerceptionVectorEnv.metadata, "render_fps": 2}
 
     def __init__(
         self,

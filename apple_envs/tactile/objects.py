@@ -21,7 +21,7 @@ import zipfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -130,7 +130,7 @@ class ObjectSet:
                 ends = np.cumsum(shapes[:, 0] * shapes[:, 1])
                 if pixels.dtype != np.uint8 or len(pixels) != ends[-1]:
                     raise ValueError(f"{path}: the height maps do not match their shapes.")
-                maps = [m.reshape(s) for m, s in zip(np.split(pixels, ends[:-1]), shapes)]
+                maps = [m.reshape(s) for m, s in zip(np.split(pixels, ends[:-1]), shapes, strict=False)]
                 return cls(
                     maps,
                     data["height_scales"],
@@ -197,7 +197,7 @@ def rasterize_height_map(mesh: trimesh.Trimesh, resolution: float = HEIGHT_MAP_R
     # Pixel (row, col) centre in the object frame: x = (col - (w-1)/2) r, y = ((h-1)/2 - row) r.
     cols = (triangles[..., 0] - center[0]) / resolution + (width - 1) / 2
     rows = (height - 1) / 2 - (triangles[..., 1] - center[1]) / resolution
-    for (c0, c1, c2), (r0, r1, r2), (z0, z1, z2) in zip(cols, rows, triangles[..., 2]):
+    for (c0, c1, c2), (r0, r1, r2), (z0, z1, z2) in zip(cols, rows, triangles[..., 2], strict=False):
         col_range = np.arange(max(int(np.ceil(min(c0, c1, c2))), 0), min(int(np.floor(max(c0, c1, c2))), width - 1) + 1)
         row_range = np.arange(max(int(np.ceil(min(r0, r1, r2))), 0), min(int(np.floor(max(r0, r1, r2))), height - 1) + 1)
         if len(col_range) == 0 or len(row_range) == 0:
@@ -247,7 +247,7 @@ def mesh_object_set(
     resolution: float = HEIGHT_MAP_RESOLUTION,
 ) -> ObjectSet:
     """Rasterize meshes (standing on the plate) into an :class:`ObjectSet`."""
-    maps, scales = zip(*(quantize(rasterize_height_map(stand_on_plate(m), resolution)) for m in meshes))
+    maps, scales = zip(*(quantize(rasterize_height_map(stand_on_plate(m), resolution)) for m in meshes), strict=False)
     volumes = np.array([abs(m.volume) for m in meshes])
     return ObjectSet(list(maps), np.array(scales), np.asarray(labels, dtype=np.int64), volumes, resolution,
                      list(class_names or []))
@@ -273,7 +273,7 @@ def stroke_geometry(image: np.ndarray, size: float, stroke_width: float, upsampl
     if len(rows) < 2:
         raise ValueError("The digit image has too little ink to draw a stroke from.")
     # Join every pair of 8-neighbouring skeleton pixels; the buffer of the segments is the stroke.
-    pixel = {(r, c) for r, c in zip(rows, cols)}
+    pixel = {(r, c) for r, c in zip(rows, cols, strict=False)}
     segments = [
         ((c, -r), (c + dc, -(r + dr)))
         for r, c in pixel

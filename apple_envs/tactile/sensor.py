@@ -146,7 +146,9 @@ class GelSightMini:
         self.observation_shape = (*self.image_size, channels)
         self.observation_dtype = np.uint8 if output == "rgb" else np.float32
 
-    def depth_patch(self, heights: np.ndarray, resolution: float, object_pose: np.ndarray, sensor_xy: np.ndarray) -> np.ndarray:
+    def depth_patch(
+        self, heights: np.ndarray, resolution: float, object_pose: np.ndarray, sensor_xy: np.ndarray
+    ) -> np.ndarray:
         """The heights under the sensor at the render resolution."""
         pose = np.array([sensor_xy[0], sensor_xy[1], 0.0])
         return crop_height_map(heights, resolution, object_pose, pose, self.surface_size, self.render_size)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 from abc import abstractmethod
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import cv2
 import gymnasium as gym
@@ -31,6 +31,7 @@ SENSOR_PADDING = np.array([0.003 + 0.016 + 0.0025, 0.003 + 0.014 + 0.0025])
 SENSOR_MAX_Z = 0.02  # the sensor height that sensor_pos normalizes over [0, 0.02] m
 PLACEMENT_MARGIN = 0.01  # objects keep 1 cm from the plate's edge when placed
 RENDER_SIZE = 256
+DEFAULT_DIGIT_STYLE = obj.DigitStyle()  # frozen, so one instance serves as every default
 ACTION_MODES = ("ball3d", "box2d")
 
 
@@ -94,7 +95,7 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
     :param render_mode: ``None`` or ``"rgb_array"``.
     """
 
-    metadata = {**ActivePerceptionVectorEnv.metadata, "render_fps": 5}
+    metadata: ClassVar[dict[str, Any]] = {**ActivePerceptionVectorEnv.metadata, "render_fps": 5}
 
     def __init__(
         self,
@@ -141,7 +142,9 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
         self.plate_size = np.asarray(plate_size, dtype=np.float64)
         self.sensor_limit = self.plate_size / 2 - SENSOR_PADDING
         if np.any(self.sensor_limit <= 0):
-            raise ValueError(f"plate_size={plate_size} leaves no room for the sensor (it needs more than {2 * SENSOR_PADDING} m).")
+            raise ValueError(
+                f"plate_size={plate_size} leaves no room for the sensor (it needs more than {2 * SENSOR_PADDING} m)."
+            )
         self.step_limit = step_limit
         self.max_step = max_step
         self.initial_yaw = initial_yaw
@@ -282,8 +285,8 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
         def box(xy: np.ndarray) -> np.ndarray:
             """Sensor footprints at plate positions ``(k, 2)`` as view boxes (left, top, right, bottom)."""
             half = np.array(self.sensor.surface_size) / 2
-            left_top = (xy + [-half[0], half[1]]) * [1, -1] + self.plate_size / 2
-            right_bottom = (xy + [half[0], -half[1]]) * [1, -1] + self.plate_size / 2
+            left_top = (xy + np.array([-half[0], half[1]])) * [1, -1] + self.plate_size / 2
+            right_bottom = (xy + np.array([half[0], -half[1]])) * [1, -1] + self.plate_size / 2
             return np.concatenate([left_top, right_bottom], axis=-1) * pixels_per_metre
 
         t = self.time_steps[env_id]
@@ -382,7 +385,7 @@ class TactileMNISTVectorEnv(TactilePerceptionVectorEnv):
         mnist_dir: str | os.PathLike | None = None,
         mesh_dir: str | os.PathLike | None = None,
         max_objects: int | None = None,
-        style: obj.DigitStyle = obj.DigitStyle(),
+        style: obj.DigitStyle = DEFAULT_DIGIT_STYLE,
         step_limit: int = 16,
         normalize_loss: bool = False,
         render_mode: str | None = None,
@@ -468,7 +471,8 @@ class TactileMNISTVolumeVectorEnv(TactilePerceptionVectorEnv):
     ):
         objects = digit_objects(split, style, mnist_dir, None, max_objects)
         # The z-scoring uses the training digits in both splits, so that a test prediction means the same.
-        train_volumes = objects.volumes if split == "train" else digit_objects("train", style, mnist_dir, None, max_objects).volumes
+        train_objects = objects if split == "train" else digit_objects("train", style, mnist_dir, None, max_objects)
+        train_volumes = train_objects.volumes
         self.volume_mean_cm3 = float(np.mean(train_volumes) * 1e6)
         self.volume_std_cm3 = float(np.std(train_volumes) * 1e6)
         super().__init__(
@@ -496,7 +500,7 @@ class TactileMNISTVolumeVectorEnv(TactilePerceptionVectorEnv):
 WRENCH_LENGTH = 0.24
 
 
-def wrench_mesh(length: float = WRENCH_LENGTH, thickness: float = 0.006) -> "obj.trimesh.Trimesh":
+def wrench_mesh(length: float = WRENCH_LENGTH, thickness: float = 0.006) -> obj.trimesh.Trimesh:
     """A flat open-end/ring wrench ``length`` long: a handle, an open jaw towards +x and a ring towards -x.
 
     The heads are placed so that the footprint's bounding box, whose centre is the object frame's origin (and so the
@@ -507,7 +511,8 @@ def wrench_mesh(length: float = WRENCH_LENGTH, thickness: float = 0.006) -> "obj
     jaw_tip = head_radius * np.sqrt(1.0 - (opening_half_width / head_radius) ** 2)  # how far the jaw's tips reach
     jaw_center, ring_center = length / 2 - jaw_tip, -(length / 2 - head_radius)
     handle = shapely.box(ring_center, -0.03 * length, jaw_center, 0.03 * length)
-    ring = shapely.Point(ring_center, 0).buffer(head_radius).difference(shapely.Point(ring_center, 0).buffer(0.45 * head_radius))
+    ring_disc = shapely.Point(ring_center, 0)
+    ring = ring_disc.buffer(head_radius).difference(ring_disc.buffer(0.45 * head_radius))
     opening = shapely.box(jaw_center - 0.2 * head_radius, -opening_half_width, length, opening_half_width)
     jaw = shapely.Point(jaw_center, 0).buffer(head_radius).difference(opening)
     return obj.extrude(shapely.unary_union([handle, ring, jaw]), thickness)
@@ -517,8 +522,8 @@ class ToolboxVectorEnv(TactilePerceptionVectorEnv):
     """Toolbox: find a 24 cm wrench on a 30x30 cm plate by touch and estimate its pose, in 64 steps.
 
     ## Action Space
-    ``Dict(action=Box(-1, 1, (3,)), prediction=Box(-inf, inf, (4,)))``: the sensor's move (as TactileMNIST's) and the pose estimate
-    ``(x / 0.15, y / 0.15, cos yaw, sin yaw)`` of the wrench (the centre of its footprint, on the handle).
+    ``Dict(action=Box(-1, 1, (3,)), prediction=Box(-inf, inf, (4,)))``: the sensor's move (as TactileMNIST's) and the
+    pose estimate ``(x / 0.15, y / 0.15, cos yaw, sin yaw)`` of the wrench (the centre of its footprint, on the handle).
 
     ## Observation Space
     ``Dict(sensor_img=Box(0, 255, (32, 32, 3), uint8), sensor_pos=Box(-1, 1, (3,)), time_step=Box(-1, 1, ()))``.

@@ -183,7 +183,9 @@ class EpisodeReplayBuffer:
         try:
             header = json.loads(arrays.pop("header").tobytes())
         except (KeyError, ValueError) as error:
-            raise ValueError(f"{path} has no readable buffer header; it was not written by EpisodeReplayBuffer.save.") from error
+            raise ValueError(
+                f"{path} has no readable buffer header; it was not written by EpisodeReplayBuffer.save."
+            ) from error
         if header.get("format") != BUFFER_FORMAT:
             raise ValueError(f"{path} holds format {header.get('format')!r}, expected {BUFFER_FORMAT!r}.")
         digests = header.get("sha256", {})

@@ -46,7 +46,7 @@ def point_along(vertices: np.ndarray, distance: float) -> np.ndarray:
     """The point at arc length ``distance`` along a polyline (its end beyond its length)."""
     segments = np.diff(vertices, axis=0)
     lengths = np.linalg.norm(segments, axis=-1)
-    for origin, segment, length in zip(vertices[:-1], segments, lengths):
+    for origin, segment, length in zip(vertices[:-1], segments, lengths, strict=False):
         if distance <= length and length > 0:
             return origin + segment * (distance / length)
         distance -= length

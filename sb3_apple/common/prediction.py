@@ -44,7 +44,7 @@ class TargetLayout:
         the true label for classification, the Euclidean error for regression."""
         if not self.has_prediction:
             return {}
-        prediction = np.asarray(prediction).reshape((len(target),) + self.prediction_shape)
+        prediction = np.asarray(prediction).reshape((len(target), *self.prediction_shape))
         metric_loss = CrossEntropyLoss(self.prediction_shape[-1]) if self.is_discrete else MSELoss()
         return metric_loss.numpy_loss_and_metrics(prediction, target, (len(target),))[1]
 
@@ -56,7 +56,7 @@ class TargetLayout:
             core, weight = batched_target["target"], batched_target["weight"]
         else:
             core, weight = batched_target, np.ones(num_envs, np.float32)
-        core = np.asarray(core).reshape((num_envs,) + self.target_shape)
+        core = np.asarray(core).reshape((num_envs, *self.target_shape))
         return core, np.asarray(weight, dtype=np.float32).reshape(num_envs)
 
     def torch_loss(self, prediction: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:

@@ -18,8 +18,9 @@ class AppleGrid(AppleCrossQ):
     The sensor follows a fixed serpentine: from its start to the closest corner, then vertical sweeps column by column
     towards the opposite side, as many columns as the episode's path length allows (step size times step limit). The
     motion depends on the start position only, never on what is sensed. As APPLE-RND (the authors' ``grid_policy``
-    builds on ``random_act``), only the prediction loss trains the backbone and the prediction head. It works for any env with a 2D relative-motion action and a position
-    observation (a ``*pos*`` Box, normalized to [-1, 1]); further action components are held at 0.
+    builds on ``random_act``), only the prediction loss trains the backbone and the prediction head. It works for any
+    env with a 2D relative-motion action and a position observation (a ``*pos*`` Box, normalized to [-1, 1]); further
+    action components are held at 0.
 
     :param grid_step_length: How far (in the position observation's units) a unit action moves the sensor in one step;
         read from the env's ``max_step_length`` when not given.

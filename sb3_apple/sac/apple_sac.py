@@ -58,7 +58,7 @@ class AppleSAC(AppleAlgorithm, SAC):
 
     def _after_critic_step(self) -> None:
         polyak_update(self._online_parameters, self._target_parameters, self.tau)
-        for target, online in zip(self._target_buffers, self._online_buffers):
+        for target, online in zip(self._target_buffers, self._online_buffers, strict=False):
             target.copy_(online)
 
     def _excluded_save_params(self) -> list[str]:
