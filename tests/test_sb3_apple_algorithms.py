@@ -457,6 +457,56 @@ def test_damaged_or_foreign_model_files_get_one_error_that_names_the_file(tmp_pa
     assert AppleCrossQ.load(tmp_path / "crossq").num_timesteps == 0
 
 
+@pytest.mark.parametrize("field", ["ep_info_buffer", "observation_space", "preset"])
+def test_loading_a_crafted_model_file_runs_no_code_unless_trusted(tmp_path, field):
+    import base64
+    import zipfile
+
+    import cloudpickle
+
+    model = AppleCrossQ("CircleSquare-v0", **SMALL)
+    model.learn(80)
+    model.save(tmp_path / "good")
+    marker = tmp_path / "code_ran"
+
+    class Payload:
+        def __reduce__(self):
+            return (marker.write_text, ("yes",))
+
+    with zipfile.ZipFile(tmp_path / "good.zip") as source, zipfile.ZipFile(tmp_path / "crafted.zip", "w") as target:
+        for name in source.namelist():
+            content = source.read(name)
+            if name == "data":
+                data = json.loads(content)
+                data[field] = {":serialized:": base64.b64encode(cloudpickle.dumps(Payload())).decode()}
+                content = json.dumps(data).encode()
+            target.writestr(name, content)
+    refused = rf"crafted.zip: the field '{field}' needs \S+ to be unpickled, which could run code.*trusted=True"
+    with pytest.raises(ValueError, match=refused):
+        AppleCrossQ.load(tmp_path / "crafted.zip")
+    assert not marker.exists()
+    with pytest.raises(ValueError, match=rf"custom_objects=\{{'{field}'"):
+        AppleCrossQ.load(tmp_path / "crafted.zip", env=model.get_env())
+    assert not marker.exists()
+    # The payload is real: SB3's own loading, which trusted=True restores, runs it.
+    try:
+        AppleCrossQ.load(tmp_path / "crafted.zip", trusted=True)
+    except ValueError:
+        pass  # a space or preset replaced by write_text's return value need not load, but the code has run
+    assert marker.read_text() == "yes"
+    # An honest file loads without unpickling a thing, every pickled field decoded by the allowlist.
+    import stable_baselines3.common.save_util as save_util
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("cloudpickle.loads was called")
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(save_util.cloudpickle, "loads", refuse)
+        loaded = AppleCrossQ.load(tmp_path / "good.zip")
+    assert loaded.num_timesteps == 80 and loaded.observation_space == model.observation_space
+    assert loaded.preset == model.preset and list(loaded.ep_info_buffer) == list(model.ep_info_buffer)
+
+
 def test_predict_says_what_is_wrong_with_an_observation():
     model = AppleCrossQ("CircleSquare-v0", **SMALL)
     observation = {key: space.sample() for key, space in model.observation_space.spaces.items()}

@@ -27,6 +27,7 @@ from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
 from sb3_apple.common.history import EpisodeHistory, batch_observation
 from sb3_apple.common.presets import DEFAULT_N_ENVS, ApplePreset, get_preset
 from sb3_apple.common.progress import ProgressCallback
+from sb3_apple.common.safe_load import decode_pickled_fields
 from sb3_apple.common.schedules import UpdateAccumulator, cumulative_updates, learning_rate_factor, linear_ramp
 from sb3_apple.common.torch_layers import uses_vision_encoder
 from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env, sb3_wrap_env
@@ -594,10 +595,11 @@ class AppleAlgorithm:
         save_atomically(super().save, path, exclude=exclude, include=include)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, env: Any = None, **kwargs: Any) -> AppleAlgorithm:
-        """SB3's ``load``, with one clear ``ValueError`` naming the file for a damaged file or one of another class,
-        and the random generators' states of the saved run restored (SB3's load reseeds them with the run's seed)."""
-        model = load_checked(cls, super().load, path, env=env, **kwargs)
+    def load(cls, path: str | os.PathLike, env: Any = None, trusted: bool = False, **kwargs: Any) -> AppleAlgorithm:
+        """SB3's ``load`` without running code from the file (see :func:`load_checked`; ``trusted=True`` is SB3's own
+        unpickling), with one clear ``ValueError`` naming the file for a damaged file or one of another class, and the
+        random generators' states of the saved run restored (SB3's load reseeds them with the run's seed)."""
+        model = load_checked(cls, super().load, path, trusted=trusted, env=env, **kwargs)
         states = getattr(model, "_rng_states", None)
         if states:
             torch.set_rng_state(torch.from_numpy(states["torch"]))
@@ -657,9 +659,14 @@ def apply_torch_threads(threads: int | None, device: torch.device) -> None:
         torch.set_num_threads(threads)
 
 
-def load_checked(cls: type, load: Any, path: str | os.PathLike, **kwargs: Any) -> Any:
+def load_checked(cls: type, load: Any, path: str | os.PathLike, trusted: bool = False, **kwargs: Any) -> Any:
     """``load(path, **kwargs)`` after checking that ``path`` is a model file that ``cls`` wrote; every failure of a
-    damaged or foreign file becomes one ``ValueError`` that names the file and what is wrong with it."""
+    damaged or foreign file becomes one ``ValueError`` that names the file and what is wrong with it.
+
+    Unless ``trusted``, no code from the file runs: its pickled fields are decoded by the allowlist unpickler of
+    :mod:`sb3_apple.common.safe_load` and handed to ``load`` as ``custom_objects`` (the policy class is ``cls``'s own),
+    so that SB3 unpickles nothing. ``trusted=True`` is SB3's own loading, for files you wrote yourself whose fields
+    hold objects the allowlist refuses (a custom schedule function, say)."""
     path = Path(path)
     if path.suffix != ".zip" and not path.exists():
         path = path.with_name(path.name + ".zip")
@@ -673,6 +680,9 @@ def load_checked(cls: type, load: Any, path: str | os.PathLike, **kwargs: Any) -
     saved_by = data.get("_saved_by") if isinstance(data, dict) else None
     if saved_by is not None and saved_by != cls.__name__:
         raise ValueError(f"{path} holds an {saved_by} model: load it with {saved_by}.load, not {cls.__name__}.load.")
+    if not trusted:
+        replacements = {"policy_class": cls.apple_policy_class, **(kwargs.get("custom_objects") or {})}
+        kwargs["custom_objects"] = {**decode_pickled_fields(path, data, skip=set(replacements)), **replacements}
     try:
         return load(path, **kwargs)
     except (KeyError, ValueError, RuntimeError, EOFError, AttributeError, TypeError, zipfile.BadZipFile,

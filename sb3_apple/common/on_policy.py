@@ -154,6 +154,7 @@ class EpisodicOnPolicyAlgorithm:
     (see their ``torch_threads``); set it on a model to change it, or to ``None`` to leave torch's setting alone.
     """
 
+    apple_policy_class: type
     observe_actions: bool = False
     count_reset_steps: bool = True
     torch_threads: int | None = 1
@@ -324,9 +325,10 @@ class EpisodicOnPolicyAlgorithm:
         save_atomically(super().save, path, exclude=exclude, include=include)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, env: Any = None, **kwargs: Any) -> Any:
-        """SB3's ``load``, with one clear ``ValueError`` naming the file for a damaged file or one of another class."""
-        return load_checked(cls, super().load, path, env=env, **kwargs)
+    def load(cls, path: str | os.PathLike, env: Any = None, trusted: bool = False, **kwargs: Any) -> Any:
+        """SB3's ``load`` without running code from the file (see :func:`load_checked`; ``trusted=True`` is SB3's own
+        unpickling), with one clear ``ValueError`` naming the file for a damaged file or one of another class."""
+        return load_checked(cls, super().load, path, trusted=trusted, env=env, **kwargs)
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_running_metrics"]

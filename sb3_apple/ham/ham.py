@@ -53,6 +53,7 @@ class HAM(EpisodicOnPolicyAlgorithm, OnPolicyAlgorithm):
     :param device: Torch device.
     """
 
+    apple_policy_class = HAMPolicy
     observe_actions = True
 
     def __init__(
@@ -88,7 +89,7 @@ class HAM(EpisodicOnPolicyAlgorithm, OnPolicyAlgorithm):
         self.batch_size, self.beta, self.value_coef, self.reward = batch_size, beta, value_coef, reward
         self.schedule_horizon = schedule_horizon
         super().__init__(
-            policy=HAMPolicy,
+            policy=self.apple_policy_class,
             env=vec_env,
             learning_rate=ExponentialSchedule(learning_rate, final_learning_rate),
             n_steps=n_steps,

@@ -60,6 +60,8 @@ class ApplePPO(EpisodicOnPolicyAlgorithm, PPO):
     :param device: Torch device.
     """
 
+    apple_policy_class = ApplePPOPolicy
+
     def __init__(
         self,
         env: Any,
@@ -97,7 +99,7 @@ class ApplePPO(EpisodicOnPolicyAlgorithm, PPO):
         policy_kwargs.setdefault("backbone_kwargs", {"temporal_model": backbone})
         policy_kwargs.setdefault("optimizer_kwargs", {"weight_decay": 1e-4})
         super().__init__(
-            policy=ApplePPOPolicy,
+            policy=self.apple_policy_class,
             env=self._adapt_env(env, n_envs or DEFAULT_N_ENVS, env_kwargs),
             learning_rate=learning_rate,
             n_steps=n_steps,
