@@ -12,5 +12,4 @@ from sb3_apple.ppo import ApplePPO
 from sb3_apple.rnd import AppleRND
 from sb3_apple.sac import AppleSAC
 
-
 __all__ = ["HAM", "AppleCrossQ", "AppleGrid", "ApplePPO", "AppleRND", "AppleSAC", "__version__"]

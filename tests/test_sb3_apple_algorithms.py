@@ -9,7 +9,7 @@ import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
 import apple_envs  # noqa: F401
-from sb3_apple import AppleCrossQ, AppleSAC
+from sb3_apple import AppleCrossQ, ApplePPO, AppleSAC
 from sb3_apple.common.algorithm import NonFiniteLossError
 from sb3_apple.common.callbacks import (
     AppleEvalCallback,
@@ -610,3 +610,48 @@ def test_load_restores_the_random_streams_of_the_saved_run(tmp_path):
     AppleCrossQ.load(tmp_path / "model")  # SB3 reseeds with the run's seed while it loads; then the states return
     torch.testing.assert_close(torch.rand(3), expected[0])
     np.testing.assert_array_equal(np.random.rand(3), expected[1])
+
+
+class _StopAt(BaseCallback):
+    """Ends training at an env step, as a kill would (the checkpoint on disk is all that is left of the run)."""
+
+    def __init__(self, step: int):
+        super().__init__()
+        self.step = step
+
+    def _on_step(self) -> bool:
+        return self.num_timesteps < self.step
+
+
+@pytest.mark.parametrize(
+    "algorithm, kwargs",
+    [(AppleCrossQ, SMALL), (ApplePPO, dict(n_envs=2, n_steps=20, batch_size=2, n_epochs=2, seed=0))],
+    ids=["crossq", "ppo"],
+)
+def test_kill_and_resume_gives_the_curve_of_an_uninterrupted_run(tmp_path, algorithm, kwargs):
+    from sb3_apple.common.callbacks import load_checkpoint
+
+    off_policy = algorithm is AppleCrossQ
+
+    def checkpoints(name):
+        return AtomicCheckpointCallback(60, tmp_path / name / "ckpt", save_replay_buffer=off_policy)
+
+    whole = algorithm("CircleSquare-v0", **kwargs)
+    whole.learn(170, callback=checkpoints("whole"))
+    algorithm("CircleSquare-v0", **kwargs).learn(170, callback=[checkpoints("killed"), _StopAt(120)])
+    torch.manual_seed(1)  # what the restarted process draws before it resumes must not matter
+    np.random.seed(1)
+    resumed = load_checkpoint(algorithm, tmp_path / "killed" / "ckpt")
+    # The first step after 60 at which both envs' episodes ended: 2 episodes x 2 envs x 17 counted steps.
+    assert resumed.num_timesteps == 68
+    resumed.set_env(make_active_perception_vec_env("CircleSquare-v0", 2))
+    resumed.learn(170 - resumed.num_timesteps, reset_num_timesteps=False, callback=checkpoints("killed"))
+
+    assert resumed.num_timesteps == whole.num_timesteps and resumed._n_updates == whole._n_updates > 0
+    if off_policy:
+        for name, tensor in whole.replay_buffer._storage().items():
+            torch.testing.assert_close(resumed.replay_buffer._storage()[name], tensor, rtol=0, atol=0, msg=name)
+    for (name, expected), actual in zip(whole.policy.state_dict().items(), resumed.policy.state_dict().values(),
+                                        strict=True):
+        torch.testing.assert_close(actual, expected, rtol=0, atol=0, msg=name)
+    assert [e["accuracy"].tolist() for e in resumed.episode_metrics] == [e["accuracy"].tolist() for e in whole.episode_metrics]

@@ -266,9 +266,8 @@ class AppleAlgorithm:
     def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
         previous_observation = self._last_obs
         if previous_observation is None and self.num_timesteps > 0 and self.seed is not None and self.env is not None:
-            # A resumed run resets fresh envs: seed them from the run's seed and step, so that every resume of one
-            # checkpoint continues alike.
-            self.env.seed(int(np.random.SeedSequence([self.seed, self.num_timesteps]).generate_state(1)[0]))
+            # A resumed run resets fresh envs as restart_episodes() does, so that it continues as the saved run did.
+            self.env.seed(episode_seed(self.seed, self.num_timesteps))
         result = super()._setup_learn(*args, **kwargs)
         if self._last_obs is not previous_observation or self._rollout_state is None:
             # SB3 reset the envs: the episodes that were running (e.g. in a checkpoint) are gone.
@@ -276,6 +275,22 @@ class AppleAlgorithm:
             self._running_metrics = [[] for _ in range(self.n_envs)]
             self.replay_buffer.discard_running_episodes()
         return result
+
+    def between_episodes(self) -> bool:
+        """True when no sub-env is inside an episode: all ended at the last step, or none has begun."""
+        return no_running_episodes(self._running_metrics)
+
+    def restart_episodes(self) -> None:
+        """Reset the envs, seeded from the run's seed and step (:func:`episode_seed`), and drop the episodes that were
+        running. A run resumed from a checkpoint starts this way, so the checkpoint callback calls this right after it
+        saves: the run that goes on and every run resumed from the checkpoint then continue alike, step for step."""
+        if self.seed is not None:
+            self.env.seed(episode_seed(self.seed, self.num_timesteps))
+        self._last_obs = self.env.reset()
+        self._last_episode_starts = np.ones((self.env.num_envs,), dtype=bool)
+        self._rollout_state = None
+        self._running_metrics = [[] for _ in range(self.n_envs)]
+        self.replay_buffer.discard_running_episodes()
 
     # SB3's attribute names for what the preset holds: one source of truth, so that setting them takes effect.
     @property
@@ -589,9 +604,7 @@ class AppleAlgorithm:
         generators' states (torch, numpy), which :meth:`load` restores, so that a resumed run draws what the saved
         one would have drawn next."""
         self._saved_by = type(self).__name__
-        self._rng_states = {"torch": torch.get_rng_state().numpy(), "numpy": np.random.get_state()}
-        if self.device.type == "cuda":
-            self._rng_states["cuda"] = torch.cuda.get_rng_state(self.device).numpy()
+        self._rng_states = rng_states(self.device)
         save_atomically(super().save, path, exclude=exclude, include=include)
 
     @classmethod
@@ -600,12 +613,7 @@ class AppleAlgorithm:
         unpickling), with one clear ``ValueError`` naming the file for a damaged file or one of another class, and the
         random generators' states of the saved run restored (SB3's load reseeds them with the run's seed)."""
         model = load_checked(cls, super().load, path, trusted=trusted, env=env, **kwargs)
-        states = getattr(model, "_rng_states", None)
-        if states:
-            torch.set_rng_state(torch.from_numpy(states["torch"]))
-            np.random.set_state(states["numpy"])
-            if "cuda" in states and model.device.type == "cuda":
-                torch.cuda.set_rng_state(torch.from_numpy(states["cuda"]), model.device)
+        restore_rng_states(getattr(model, "_rng_states", None), model.device)
         return model
 
     def _excluded_save_params(self) -> list[str]:
@@ -651,6 +659,29 @@ class AppleAlgorithm:
                 f"model's env has {self.max_episode_steps} steps and {expected}; it belongs to another env."
             )
         self.replay_buffer = buffer
+
+
+def rng_states(device: torch.device) -> dict[str, Any]:
+    """The states of the global random generators that training draws from (torch, numpy, CUDA on ``device``)."""
+    states = {"torch": torch.get_rng_state().numpy(), "numpy": np.random.get_state()}
+    if device.type == "cuda":
+        states["cuda"] = torch.cuda.get_rng_state(device).numpy()
+    return states
+
+
+def restore_rng_states(states: dict[str, Any] | None, device: torch.device) -> None:
+    """Set the generators to states from :func:`rng_states` (files without them leave the generators alone)."""
+    if not states:
+        return
+    torch.set_rng_state(torch.from_numpy(states["torch"]))
+    np.random.set_state(states["numpy"])
+    if "cuda" in states and device.type == "cuda":
+        torch.cuda.set_rng_state(torch.from_numpy(states["cuda"]), device)
+
+
+def episode_seed(seed: int, step: int) -> int:
+    """The env seed of episodes that (re)start at env step ``step`` of a run seeded with ``seed``."""
+    return int(np.random.SeedSequence([seed, step]).generate_state(1)[0])
 
 
 def apply_torch_threads(threads: int | None, device: torch.device) -> None:
@@ -714,6 +745,11 @@ def record_episode_metrics(
         if steps and steps[0]:
             finished.append({name: np.array([s[name] for s in steps]) for name in steps[0]})
         running[env_index] = []
+
+
+def no_running_episodes(running: list[list[dict[str, float]]]) -> bool:
+    """Whether the running episodes of :func:`record_episode_metrics` are all empty."""
+    return all(not steps for steps in running)
 
 
 def summarize_episode_metrics(episodes: list[dict[str, np.ndarray]]) -> dict[str, float]:

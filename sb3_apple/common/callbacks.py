@@ -170,6 +170,12 @@ class AtomicCheckpointCallback(BaseCallback):
     after the new manifest is in place), so :func:`load_checkpoint` never sees a model and a buffer of different
     steps; it and ``learn(..., reset_num_timesteps=False)`` resume the run.
 
+    A resumed run gives the same curve as one never stopped: checkpoints are written between an update round and the
+    next env step, with the random generators' states, at the first step after ``save_freq`` where every sub-env's
+    episode has ended (within one episode's worth of steps; otherwise at once, and the running episodes are dropped),
+    and the run then restarts its envs from seeds of (seed, step) as a resumed run does (``restart_episodes()``). A
+    run that reaches its ``total_timesteps`` with a checkpoint due writes it at the end.
+
     :param save_freq: Env steps between checkpoints.
     :param path: Checkpoint path without suffix: ``<path>.json``, ``<path>-<step>.zip`` and, with the buffer,
         ``<path>-<step>_replay_buffer.npz``.
@@ -181,15 +187,32 @@ class AtomicCheckpointCallback(BaseCallback):
         self.save_freq = save_freq
         self.path = Path(path)
         self.save_replay_buffer = save_replay_buffer
-        self._next_save: int | None = None
+        self._next_save = 0
+
+    def _on_training_start(self) -> None:
+        self._next_save = (self.num_timesteps // self.save_freq + 1) * self.save_freq
 
     def _on_step(self) -> bool:
-        if self._next_save is None:
-            self._next_save = (self.num_timesteps // self.save_freq + 1) * self.save_freq
-        if self.num_timesteps >= self._next_save:
-            self._next_save += self.save_freq
-            self.save()
         return True
+
+    def _on_rollout_start(self) -> None:
+        # Here the last env step has been stored and its updates made: the state a resumed run starts from.
+        if self.num_timesteps < self._next_save:
+            return
+        overdue = self.num_timesteps >= self._next_save + (self.model.max_episode_steps + 1) * self.model.n_envs
+        if self.model.between_episodes() or overdue:
+            self._checkpoint()
+
+    def _on_training_end(self) -> None:
+        # A finished run keeps its final state, to be extended later; a stopped one resumes from its last checkpoint.
+        finished = self.num_timesteps >= self.model._total_timesteps
+        if finished and self.num_timesteps >= self._next_save:
+            self._checkpoint()
+
+    def _checkpoint(self) -> None:
+        self.save()
+        self.model.restart_episodes()
+        self._next_save = (self.num_timesteps // self.save_freq + 1) * self.save_freq
 
     def save(self) -> None:
         save_checkpoint(self.model, self.path, self.save_replay_buffer)

@@ -27,9 +27,13 @@ from sb3_apple.common.algorithm import (
     EPISODE_STATS_WINDOW,
     NonFiniteLossError,
     apply_torch_threads,
+    episode_seed,
     load_checked,
     masked_mean,
+    no_running_episodes,
     record_episode_metrics,
+    restore_rng_states,
+    rng_states,
     save_atomically,
     summarize_episode_metrics,
 )
@@ -189,7 +193,8 @@ class EpisodicOnPolicyAlgorithm:
             **self.policy_kwargs,
         ).to(self.device)
         self.rollout_buffer = None
-        self.episode_metrics: deque[dict[str, np.ndarray]] = deque(maxlen=EPISODE_STATS_WINDOW)
+        if "episode_metrics" not in self.__dict__:  # load() runs this after restoring the saved run's window
+            self.episode_metrics: deque[dict[str, np.ndarray]] = deque(maxlen=EPISODE_STATS_WINDOW)
         self._running_metrics: list[list[dict[str, float]]] = []
 
     # ----------------------------------------------------------------------------------------- acting with history
@@ -239,6 +244,18 @@ class EpisodicOnPolicyAlgorithm:
             full_action = {key: value[0] for key, value in full_action.items()}
         return full_action, (history, actions)
 
+    def between_episodes(self) -> bool:
+        """True when no sub-env is inside an episode, as between rollouts (whole episodes)."""
+        return no_running_episodes(self._running_metrics)
+
+    def restart_episodes(self) -> None:
+        """Reset the envs, seeded from the run's seed and step (:func:`episode_seed`): every rollout starts this way
+        (whole episodes only), so a run resumed from a checkpoint at a rollout's start continues as the saved one."""
+        if self.seed is not None:
+            self.env.seed(episode_seed(self.seed, self.num_timesteps))
+        self._last_obs = self.env.reset()
+        self._running_metrics = [[] for _ in range(self.env.num_envs)]
+
     # -------------------------------------------------------------------------------------------------- rollouts
     def collect_rollouts(
         self, env: VecEnv, callback: BaseCallback, rollout_buffer: Any, n_rollout_steps: int
@@ -250,9 +267,7 @@ class EpisodicOnPolicyAlgorithm:
             (n_rollout_steps + 2 * horizon) * (n_envs + 1), self.backbone_observation_space, self.inner_action_dim,
             self.target_layout, horizon, n_envs, self.device,
         )
-        # Whole episodes only: every rollout starts from freshly reset envs.
-        self._last_obs = env.reset()
-        self._running_metrics = [[] for _ in range(n_envs)]
+        self.restart_episodes()
         history = EpisodeHistory(self.backbone_observation_space, horizon, n_envs)
         previous_action = np.zeros((n_envs, self.inner_action_dim), np.float32)
         collecting = np.ones(n_envs, dtype=bool)
@@ -320,15 +335,20 @@ class EpisodicOnPolicyAlgorithm:
 
     # -------------------------------------------------------------------------------------------- saving/loading
     def save(self, path: str | os.PathLike, exclude: Any = None, include: Any = None) -> None:
-        """Save atomically: a complete file appears under ``path`` or nothing changes."""
+        """Save atomically: a complete file appears under ``path`` or nothing changes. The file carries the random
+        generators' states, which :meth:`load` restores (as the off-policy algorithms do)."""
         self._saved_by = type(self).__name__
+        self._rng_states = rng_states(self.device)
         save_atomically(super().save, path, exclude=exclude, include=include)
 
     @classmethod
     def load(cls, path: str | os.PathLike, env: Any = None, trusted: bool = False, **kwargs: Any) -> Any:
         """SB3's ``load`` without running code from the file (see :func:`load_checked`; ``trusted=True`` is SB3's own
-        unpickling), with one clear ``ValueError`` naming the file for a damaged file or one of another class."""
-        return load_checked(cls, super().load, path, trusted=trusted, env=env, **kwargs)
+        unpickling), with one clear ``ValueError`` naming the file for a damaged file or one of another class, and the
+        random generators' states of the saved run restored."""
+        model = load_checked(cls, super().load, path, trusted=trusted, env=env, **kwargs)
+        restore_rng_states(getattr(model, "_rng_states", None), model.device)
+        return model
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_running_metrics"]

@@ -15,7 +15,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from sb3_apple.common.torch_layers import Backbone, QNetwork, WEIGHT_INITS, flax_initialize
+from sb3_apple.common.torch_layers import WEIGHT_INITS, Backbone, QNetwork, flax_initialize
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 LOG_STD_BOUNDS = ("tanh", "clamp")

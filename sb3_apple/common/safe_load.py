@@ -20,7 +20,6 @@ from typing import Any
 
 import torch
 
-
 _NUMPY_CORE = {"_frombuffer", "_reconstruct", "scalar"}
 _BIT_GENERATORS = {"MT19937", "PCG64", "PCG64DXSM", "Philox", "SFC64"}
 _SPACES = {
