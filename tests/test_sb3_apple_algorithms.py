@@ -127,7 +127,8 @@ def test_replay_buffer_save_load(tmp_path):
     fresh = AppleCrossQ("CircleSquare-v0", **SMALL)
     fresh.load_replay_buffer(tmp_path / "buffer")
     assert fresh.replay_buffer.size() == model.replay_buffer.size()
-    torch.testing.assert_close(fresh.replay_buffer.base_rewards, model.replay_buffer.base_rewards)
+    used = fresh.replay_buffer.allocated_episodes  # a loaded buffer holds the slots written so far, and grows on
+    torch.testing.assert_close(fresh.replay_buffer.base_rewards, model.replay_buffer.base_rewards[:used])
 
 
 def test_nan_loss_stops_training_with_a_named_error():
@@ -409,7 +410,7 @@ def test_buffer_files_hold_the_filled_part_and_refuse_damage_and_pickles(tmp_pat
     fresh = AppleCrossQ("CircleSquare-v0", **SMALL)
     fresh.load_replay_buffer(path)
     for name, tensor in fresh.replay_buffer._storage().items():
-        torch.testing.assert_close(tensor, model.replay_buffer._storage()[name])
+        torch.testing.assert_close(tensor, model.replay_buffer._storage()[name][: len(tensor)])
     assert fresh.replay_buffer.sample(4).actions.shape == (4, 16, 2)
 
     damaged = bytearray(path.read_bytes())
@@ -649,8 +650,10 @@ def test_kill_and_resume_gives_the_curve_of_an_uninterrupted_run(tmp_path, algor
 
     assert resumed.num_timesteps == whole.num_timesteps and resumed._n_updates == whole._n_updates > 0
     if off_policy:
+        used = whole.replay_buffer._slots_used
         for name, tensor in whole.replay_buffer._storage().items():
-            torch.testing.assert_close(resumed.replay_buffer._storage()[name], tensor, rtol=0, atol=0, msg=name)
+            torch.testing.assert_close(resumed.replay_buffer._storage()[name][:used], tensor[:used], rtol=0, atol=0,
+                                       msg=name)
     for (name, expected), actual in zip(whole.policy.state_dict().items(), resumed.policy.state_dict().values(),
                                         strict=True):
         torch.testing.assert_close(actual, expected, rtol=0, atol=0, msg=name)

@@ -290,3 +290,30 @@ def test_pre_ln_block_equals_torchs_transformer_encoder_layer_with_the_same_weig
     reference_weight_grads = torch.autograd.grad(reference(x, src_mask=mask, is_causal=causal),
                                                  [reference.self_attn.in_proj_weight], grad)[0]
     torch.testing.assert_close(weight_grads, reference_weight_grads)
+
+
+def test_replay_buffer_grows_as_episodes_arrive_and_keeps_them():
+    steps = 4
+    space = gym.spaces.Dict({"x": gym.spaces.Box(-1, 1, (3,), np.float32)})
+    layout = TargetLayout(gym.spaces.Box(-np.inf, np.inf, (2,)), gym.spaces.Discrete(2), _tactile_layout().loss_fn)
+    buffer = EpisodeReplayBuffer(40 * steps, space, 1, layout, steps, n_envs=2, initial_episodes=8)
+    assert (buffer.allocated_episodes, buffer.capacity) == (8, 40)
+    assert buffer.required_bytes > 4 * sum(t.nbytes for t in buffer._storage().values())  # capacity, not allocation
+
+    def episode(index):  # two envs write episodes 2i and 2i+1, every value naming its episode
+        for t in range(steps):
+            values = np.array([[2 * index], [2 * index + 1]], np.float32)
+            buffer.add({"x": np.repeat(values, 3, axis=1)}, values, values[:, 0], np.zeros(2, np.int64), np.ones(2),
+                       np.full(2, t == steps - 1), np.full(2, t == steps - 1),
+                       {e: {"x": np.full(3, values[e, 0], np.float32)} for e in range(2)})
+
+    for index in range(10):  # 20 episodes: two doublings, 8 -> 16 -> 32 slots
+        episode(index)
+    assert buffer.allocated_episodes == 32 and buffer.num_episodes == 20
+    stored = buffer.episodes(buffer.finished_slots())
+    assert sorted(stored.actions[:, 0, 0].tolist()) == list(range(20))  # nothing lost in a doubling
+    assert torch.all(stored.observations["x"] == stored.actions[:, :1, :1])  # rows moved whole
+    for index in range(10, 30):  # wraps at the capacity of 40 episodes, and grows no further
+        episode(index)
+    assert buffer.allocated_episodes == 40 and buffer.num_episodes == 40 - 2  # two slots hold the running episodes
+    assert sorted(buffer.episodes(buffer.finished_slots()).actions[:, 0, 0].tolist()) == list(range(22, 60))

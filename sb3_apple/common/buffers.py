@@ -1,8 +1,10 @@
 """A replay buffer of whole episodes, which the algorithms sample as padded sequences.
 
 It stores what is needed to recompute rewards at sampling time: the base reward, the prediction target and the loss
-weight ``w_t``, never the stale loss-augmented reward. Images stay uint8. All storage is preallocated torch tensors
-on the buffer's device (the GPU, if the algorithm runs there), so sampling never leaves the device.
+weight ``w_t``, never the stale loss-augmented reward. Images stay uint8. All storage is torch tensors on the
+buffer's device (the GPU, if the algorithm runs there), so sampling never leaves the device. The tensors grow as
+episodes arrive (doubling, up to the capacity), so a default 3M-transition buffer does not take its 10 GiB before the
+first step; whether the capacity fits is checked when the buffer is made.
 """
 
 from __future__ import annotations
@@ -69,6 +71,7 @@ class EpisodeReplayBuffer:
     :param max_episode_steps: The longest episode (shorter ones are padded).
     :param n_envs: Sub-envs writing at the same time.
     :param device: Where the storage lives.
+    :param initial_episodes: Episode slots allocated at first; the storage doubles from there as episodes arrive.
     """
 
     def __init__(
@@ -80,6 +83,7 @@ class EpisodeReplayBuffer:
         max_episode_steps: int,
         n_envs: int,
         device: torch.device | str = "cpu",
+        initial_episodes: int = 256,
     ):
         self.max_episode_steps = max_episode_steps
         self.capacity = buffer_size // max_episode_steps
@@ -105,8 +109,10 @@ class EpisodeReplayBuffer:
                 "a smaller buffer_size."
             )
 
+        allocated = min(self.capacity, max(initial_episodes, 2 * n_envs))
+
         def zeros(*shape: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-            return torch.zeros(self.capacity, *shape, dtype=dtype, device=self.device)
+            return torch.zeros(allocated, *shape, dtype=dtype, device=self.device)
 
         self.observations = {
             key: zeros(obs_steps, *space.shape, dtype=_storage_dtype(space))
@@ -124,12 +130,26 @@ class EpisodeReplayBuffer:
         self._env_slots = np.array([self._claim_slot() for _ in range(n_envs)])
         self._env_steps = np.zeros(n_envs, dtype=np.int64)
 
+    @property
+    def allocated_episodes(self) -> int:
+        """Episode slots allocated so far (at most ``capacity``)."""
+        return len(self.lengths)
+
     def _claim_slot(self) -> int:
         slot = self._next_slot
+        if slot >= self.allocated_episodes:
+            self._grow(min(self.capacity, max(slot + 1, 2 * self.allocated_episodes)))
         self._next_slot = (self._next_slot + 1) % self.capacity
         self._slots_used = max(self._slots_used, slot + 1)
-        self.lengths[slot] = 0
+        for tensor in self._storage().values():
+            tensor[slot] = 0  # a reused slot must not show its old episode beyond the new one's end
         return slot
+
+    def _grow(self, episodes: int) -> None:
+        for tensor in self._storage().values():
+            old = len(tensor)
+            tensor.resize_((episodes, *tensor.shape[1:]))  # keeps the rows written so far
+            tensor[old:] = 0  # unclaimed slots read as empty (length 0)
 
     # ----------------------------------------------------------------------------------------------- files
     def _storage(self) -> dict[str, torch.Tensor]:
@@ -205,10 +225,7 @@ class EpisodeReplayBuffer:
         buffer._env_steps = np.array(header["env_steps"], dtype=np.int64)
 
         def restored(array: np.ndarray) -> torch.Tensor:
-            full = torch.zeros((buffer.capacity, *array.shape[1:]), dtype=torch.from_numpy(array[:0]).dtype,
-                               device=buffer.device)
-            full[: len(array)] = torch.from_numpy(array).to(buffer.device)
-            return full
+            return torch.from_numpy(array).to(buffer.device).clone()  # writable, and grows from here
 
         buffer.observations = {
             name.split("/", 1)[1]: restored(array) for name, array in arrays.items() if name.startswith("observations/")
@@ -319,8 +336,7 @@ class EpisodeReplayBuffer:
     def bytes_per_transition(self) -> float:
         """Storage bytes per transition slot (observations, actions, rewards, targets, weights, flags)."""
         tensors = [*self.observations.values(), self.actions, self.base_rewards, self.targets, self.weights, self.terminated]
-        total = sum(t.element_size() * t.nelement() for t in tensors)
-        return total / (self.capacity * self.max_episode_steps)
+        return sum(t[0].nbytes for t in tensors) / self.max_episode_steps
 
 
 def _digest(array: np.ndarray) -> str:
