@@ -10,35 +10,11 @@ import numpy as np
 import pytest
 
 import apple_envs
+from apple_envs.fuzz import malformed_actions
 
 # CIFAR-10 needs its binary files (tested with written files in test_glimpse_envs.py).
 FUZZED_IDS = [env_id for env_id in apple_envs.all_env_ids() if not env_id.startswith("CIFAR10")]
 RANDOM_STEPS = 40
-
-
-def malformed_actions(env: gym.vector.VectorEnv) -> list[tuple[object, str]]:
-    """(action, regex of the expected ValueError) pairs, from the env's own valid action."""
-    valid = env.action_space.sample()
-    inner, prediction = valid["action"], valid["prediction"]
-    cases: list[tuple[object, str]] = [
-        (inner, "'action' and 'prediction'"),
-        ({"action": inner}, "'action' and 'prediction'"),
-        ({**valid, "extra": 0}, "'action' and 'prediction'"),
-        ({**valid, "action": np.full_like(inner, np.nan)}, "'action'.*NaN"),
-        ({**valid, "action": np.full_like(inner, -np.inf)}, "'action'.*NaN or inf"),
-        ({**valid, "action": inner[..., :-1]}, "'action'.*has shape"),
-        ({**valid, "action": inner[:1]}, "'action'.*has shape"),
-        ({**valid, "action": "left"}, "'action'.*cannot be read"),
-        ({**valid, "action": None}, "'action'"),
-    ]
-    if prediction.size:  # tasks without a prediction accept whatever stands for none
-        cases += [
-            ({**valid, "prediction": np.full_like(prediction, np.nan)}, "'prediction'.*NaN"),
-            ({**valid, "prediction": prediction[..., :1] if prediction.shape[-1] > 1 else prediction[:1]},
-             "'prediction'.*has shape"),
-            ({**valid, "prediction": [["a"]]}, "'prediction'"),
-        ]
-    return cases
 
 
 @pytest.mark.parametrize("env_id", FUZZED_IDS)

@@ -292,7 +292,7 @@ def test_pre_ln_block_equals_torchs_transformer_encoder_layer_with_the_same_weig
     torch.testing.assert_close(weight_grads, reference_weight_grads)
 
 
-def test_replay_buffer_grows_as_episodes_arrive_and_keeps_them():
+def test_replay_buffer_grows_as_episodes_arrive_and_keeps_them(tmp_path):
     steps = 4
     space = gym.spaces.Dict({"x": gym.spaces.Box(-1, 1, (3,), np.float32)})
     layout = TargetLayout(gym.spaces.Box(-np.inf, np.inf, (2,)), gym.spaces.Discrete(2), _tactile_layout().loss_fn)
@@ -309,6 +309,8 @@ def test_replay_buffer_grows_as_episodes_arrive_and_keeps_them():
 
     for index in range(10):  # 20 episodes: two doublings, 8 -> 16 -> 32 slots
         episode(index)
+        if index == 5:
+            buffer.save(tmp_path / "buffer")  # a save between doublings must not stop the growth
     assert buffer.allocated_episodes == 32 and buffer.num_episodes == 20
     stored = buffer.episodes(buffer.finished_slots())
     assert sorted(stored.actions[:, 0, 0].tolist()) == list(range(20))  # nothing lost in a doubling

@@ -23,6 +23,8 @@ import torch
 from sb3_apple.common.prediction import TargetLayout
 
 BUFFER_FORMAT = "sb3_apple.EpisodeReplayBuffer/1"
+# The per-episode tensors besides the observations.
+_STEP_FIELDS = ("actions", "base_rewards", "targets", "weights", "terminated", "lengths")
 
 
 class EpisodeBatch(NamedTuple):
@@ -146,10 +148,15 @@ class EpisodeReplayBuffer:
         return slot
 
     def _grow(self, episodes: int) -> None:
-        for tensor in self._storage().values():
-            old = len(tensor)
-            tensor.resize_((episodes, *tensor.shape[1:]))  # keeps the rows written so far
-            tensor[old:] = 0  # unclaimed slots read as empty (length 0)
+        # New tensors rather than resize_(), which torch refuses once save() has shown a storage to numpy.
+        def grown(tensor: torch.Tensor) -> torch.Tensor:
+            larger = torch.zeros((episodes, *tensor.shape[1:]), dtype=tensor.dtype, device=tensor.device)
+            larger[: len(tensor)] = tensor  # unclaimed slots stay zero: empty (length 0)
+            return larger
+
+        self.observations = {key: grown(value) for key, value in self.observations.items()}
+        for name in _STEP_FIELDS:
+            setattr(self, name, grown(getattr(self, name)))
 
     # ----------------------------------------------------------------------------------------------- files
     def _storage(self) -> dict[str, torch.Tensor]:
@@ -225,12 +232,12 @@ class EpisodeReplayBuffer:
         buffer._env_steps = np.array(header["env_steps"], dtype=np.int64)
 
         def restored(array: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(array).to(buffer.device).clone()  # writable, and grows from here
+            return torch.from_numpy(array).to(buffer.device, copy=True)
 
         buffer.observations = {
             name.split("/", 1)[1]: restored(array) for name, array in arrays.items() if name.startswith("observations/")
         }
-        for name in ("actions", "base_rewards", "targets", "weights", "terminated", "lengths"):
+        for name in _STEP_FIELDS:
             setattr(buffer, name, restored(arrays[name]))
         return buffer
 
