@@ -658,3 +658,26 @@ def test_kill_and_resume_gives_the_curve_of_an_uninterrupted_run(tmp_path, algor
                                         strict=True):
         torch.testing.assert_close(actual, expected, rtol=0, atol=0, msg=name)
     assert [e["accuracy"].tolist() for e in resumed.episode_metrics] == [e["accuracy"].tolist() for e in whole.episode_metrics]
+
+
+def test_a_resumed_run_hides_from_tensorboard_what_the_killed_process_logged_after_its_checkpoint(tmp_path):
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    from sb3_apple.common.callbacks import load_checkpoint
+
+    model = AppleCrossQ("CircleSquare-v0", tensorboard_log=str(tmp_path / "tb"), **SMALL)
+    # Checkpoint at 68, then logs up to 136 that a kill would leave behind.
+    model.learn(136, callback=AtomicCheckpointCallback(60, tmp_path / "ckpt", save_replay_buffer=True), log_interval=1)
+    resumed = load_checkpoint(AppleCrossQ, tmp_path / "ckpt", tensorboard_log=str(tmp_path / "tb"))
+    resumed.set_env(make_active_perception_vec_env("CircleSquare-v0", 2))
+    resumed.learn(68, reset_num_timesteps=False, log_interval=1)
+    (run,) = (tmp_path / "tb").iterdir()  # the same run folder
+    lives = []
+    for file in sorted(run.iterdir()):
+        events = list(EventFileLoader(str(file)).Load())
+        starts = [e.step for e in events if e.HasField("session_log") and e.session_log.status == e.session_log.START]
+        if events_logged := sorted({e.step for e in events if e.HasField("summary")}):
+            lives.append((starts, events_logged))  # (SB3's first writer of the resumed run is closed unused)
+    assert len(lives) == 2 and lives[0][0] == []
+    assert lives[1][0] == [68]  # TensorBoard drops the first life's events from step 68 on
+    assert max(lives[0][1]) > 68 and min(lives[1][1]) > 68

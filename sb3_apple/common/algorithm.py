@@ -20,6 +20,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
+from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
 from stable_baselines3.common.save_util import load_from_pkl
 
 from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
@@ -263,12 +264,15 @@ class AppleAlgorithm:
         start = max(self.num_timesteps, self.learning_starts)
         return max(0.0, made_by(end_step) - made_by(start)) if end_step > start else 0.0
 
-    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+    def _setup_learn(self, total_timesteps: int, callback: Any = None, reset_num_timesteps: bool = True,
+                     tb_log_name: str = "run", progress_bar: bool = False) -> Any:
         previous_observation = self._last_obs
         if previous_observation is None and self.num_timesteps > 0 and self.seed is not None and self.env is not None:
             # A resumed run resets fresh envs as restart_episodes() does, so that it continues as the saved run did.
             self.env.seed(episode_seed(self.seed, self.num_timesteps))
-        result = super()._setup_learn(*args, **kwargs)
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if not reset_num_timesteps:
+            purge_tensorboard_from(self.logger, self.num_timesteps)
         if self._last_obs is not previous_observation or self._rollout_state is None:
             # SB3 reset the envs: the episodes that were running (e.g. in a checkpoint) are gone.
             self._rollout_state = None
@@ -677,6 +681,19 @@ def restore_rng_states(states: dict[str, Any] | None, device: torch.device) -> N
     np.random.set_state(states["numpy"])
     if "cuda" in states and device.type == "cuda":
         torch.cuda.set_rng_state(torch.from_numpy(states["cuda"]), device)
+
+
+def purge_tensorboard_from(logger: Logger, step: int) -> None:
+    """Make TensorBoard hide what a run logged at ``step`` and after in its earlier life: a resumed run goes on in the
+    same log folder, and the steps that a killed process logged after its last checkpoint are logged again. This is
+    TensorBoard's own mechanism (``SummaryWriter(purge_step=...)``); other outputs (CSV) are the callbacks' to cut."""
+    for output in logger.output_formats:
+        if isinstance(output, TensorBoardOutputFormat) and step > 0:
+            from torch.utils.tensorboard import SummaryWriter  # present whenever SB3 made a TensorBoard output
+
+            log_dir = output.writer.log_dir
+            output.writer.close()
+            output.writer = SummaryWriter(log_dir=log_dir, purge_step=step)
 
 
 def episode_seed(seed: int, step: int) -> int:

@@ -31,6 +31,7 @@ from sb3_apple.common.algorithm import (
     load_checked,
     masked_mean,
     no_running_episodes,
+    purge_tensorboard_from,
     record_episode_metrics,
     restore_rng_states,
     rng_states,
@@ -166,6 +167,13 @@ class EpisodicOnPolicyAlgorithm:
     def learn(self, *args: Any, **kwargs: Any) -> Any:
         apply_torch_threads(self.torch_threads, self.device)
         return super().learn(*args, **kwargs)
+
+    def _setup_learn(self, total_timesteps: int, callback: Any = None, reset_num_timesteps: bool = True,
+                     tb_log_name: str = "run", progress_bar: bool = False) -> Any:
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if not reset_num_timesteps:
+            purge_tensorboard_from(self.logger, self.num_timesteps)
+        return result
 
     @staticmethod
     def _adapt_env(env: Any, n_envs: int, env_kwargs: dict[str, Any] | None) -> ActivePerceptionVecEnv | None:
