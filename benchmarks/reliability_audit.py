@@ -16,7 +16,7 @@
    load.
 5. Same-seed runs: two runs of one seed must be bit-identical.
 
-Prints a markdown table (and writes it to ``<out>/audit.md``); it takes about 15 minutes on two cores.
+Prints a markdown table (and writes it to ``<out>/audit.md``); it takes about 10 minutes on two cores.
 """
 
 from __future__ import annotations
@@ -144,7 +144,7 @@ def kill_and_resume(out: Path, steps: int, kills: int, seed: int) -> dict[str, o
         process = subprocess.Popen(train_command(killed, steps), env=environment, stdout=log, stderr=log)
         if survived < kills:
             try:
-                process.wait(timeout=float(rng.uniform(0.1, 0.6)) * run_seconds)
+                process.wait(timeout=float(rng.uniform(0.1, 0.4)) * run_seconds)
             except subprocess.TimeoutExpired:
                 process.send_signal(signal.SIGKILL)
                 process.wait()
@@ -258,7 +258,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps-per-id", type=int, default=4000, help="random env steps per id (2 sub-envs)")
     parser.add_argument("--kills", type=int, default=9)
-    parser.add_argument("--train-steps", type=int, default=1500, help="length of the killed training run")
+    parser.add_argument("--train-steps", type=int, default=2000, help="length of the killed training run")
     parser.add_argument("--flips", type=int, default=30, help="damaged copies of each file")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, required=True, help="scratch folder (outside the repository)")
