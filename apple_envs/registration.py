@@ -2,13 +2,16 @@
 
 Each id names a batched env class and its constructor arguments; ``gym.make`` returns its single-env view and
 ``gym.make_vec`` the batched implementation itself. Every id has a ``-sparse`` twin whose loss weight is 0 except at
-the last step. The plain ids are not taken from another package that registered them first (ap_gym registers some of
-the same names); the ``apple_envs/`` ids always resolve to ours.
+the last step. The ``apple_envs/`` ids always resolve to ours. ap_gym registers seven of the same plain names (and
+their twins) when it is imported; when it is installed we leave those to it, so that importing both packages, in
+either order, overrides nothing (gymnasium would warn once per id) and a plain id means ap_gym's env either way.
 """
 
 from __future__ import annotations
 
 import importlib
+import importlib.util
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -47,6 +50,17 @@ ENVS: dict[str, tuple[str, dict[str, Any]]] = {
     # The name of the same task in the authors' code and in the paper's data
     "HAMTactileClassification-v0": (_MHSB, {}),
 }
+
+
+# The plain ids (with their -sparse twins) that ap_gym 0.5-0.7 registers as well.
+AP_GYM_IDS = frozenset({
+    "CircleSquare-v0", "CircleSquare-nograd-v0", "CircleSquareHideAndSeek-v0", "CircleSquareHideAndSeekNoPrediction-v0",
+    "CIFAR10-v0", "CIFAR10-train-v0", "CIFAR10-test-v0",
+})
+
+
+class ApGymIdsWarning(UserWarning):
+    """ap_gym is installed, so the plain ids it shares with apple_envs are its; ours are ``apple_envs/<id>``."""
 
 
 def _load(class_path: str) -> type:
@@ -96,8 +110,18 @@ def _register(env_id: str, vector_env_class: str, kwargs: dict[str, Any]) -> Non
 
 
 def register_envs() -> None:
-    """Register every id (idempotent)."""
+    """Register every id (idempotent); with ap_gym installed, the plain ids of :data:`AP_GYM_IDS` are left to it."""
+    leave_to_ap_gym = importlib.util.find_spec("ap_gym") is not None
+    if leave_to_ap_gym and f"{NAMESPACE}/CircleSquare-v0" not in gym.registry:  # say so once, at the first call
+        warnings.warn(
+            f"ap_gym is installed, so the plain ids {', '.join(sorted(AP_GYM_IDS))} and their -sparse twins are "
+            "ap_gym's (import ap_gym to register them); apple_envs' own are apple_envs/<id>, e.g. "
+            "gym.make('apple_envs/CircleSquare-v0').",
+            ApGymIdsWarning,
+            stacklevel=2,
+        )
     for env_id, (vector_env_class, kwargs) in ENVS.items():
         for variant, variant_kwargs in ((env_id, kwargs), (sparse_id(env_id), {**kwargs, "sparse_labels": True})):
-            _register(variant, vector_env_class, variant_kwargs)
+            if not (leave_to_ap_gym and env_id in AP_GYM_IDS):
+                _register(variant, vector_env_class, variant_kwargs)
             _register(f"{NAMESPACE}/{variant}", vector_env_class, variant_kwargs)

@@ -59,3 +59,42 @@ def test_circle_square_matches_ap_gym(ap_gym_env):
             float(theirs.loss_fn(action["prediction"], label)), rel=1e-6
         )
     assert our_terminated
+
+
+_IMPORT_BOTH = """
+import warnings
+warnings.simplefilter("always")
+with warnings.catch_warnings(record=True) as caught:
+    import {first}, {second}
+    import gymnasium as gym
+print(sum("Overriding environment" in str(w.message) for w in caught),
+      sum(type(w.message).__name__ == "ApGymIdsWarning" for w in caught),
+      gym.spec("CircleSquare-v0").entry_point, gym.spec("CIFAR10-test-sparse-v0").entry_point,
+      gym.spec("apple_envs/CircleSquare-v0").entry_point, gym.spec("TactileMNIST-v0").entry_point)
+"""
+
+
+@pytest.mark.parametrize("first, second", [("apple_envs", "ap_gym"), ("ap_gym", "apple_envs")])
+def test_with_ap_gym_installed_both_import_orders_override_nothing_and_agree(tmp_path, first, second):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from apple_envs.registration import AP_GYM_IDS, sparse_id
+
+    # Stands in for ap_gym (CI does not install it): on import it registers its plain ids, as ap_gym does.
+    package = tmp_path / "ap_gym"
+    package.mkdir()
+    ids = sorted(AP_GYM_IDS | {sparse_id(env_id) for env_id in AP_GYM_IDS})
+    (package / "__init__.py").write_text(
+        "import gymnasium as gym\n"
+        f"for env_id in {ids!r}:\n"
+        "    gym.register(id=env_id, entry_point='ap_gym:make')\n"
+    )
+    repository = Path(__file__).resolve().parents[1]
+    environment = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{repository}", "OMP_NUM_THREADS": "1"}
+    output = subprocess.run([sys.executable, "-c", _IMPORT_BOTH.format(first=first, second=second)], env=environment,
+                            capture_output=True, text=True, check=True).stdout.split()
+    assert output == ["0", "1", "ap_gym:make", "ap_gym:make", "apple_envs.registration:make_env",
+                      "apple_envs.registration:make_env"]
