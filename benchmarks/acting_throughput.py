@@ -24,6 +24,7 @@ from gymnasium.wrappers import TransformObservation
 import apple_envs  # noqa: F401  (registers the ids)
 from apple_envs import ActivePerceptionWrapper
 from sb3_apple import AppleCrossQ
+from sb3_apple.experiments import HelpFormatter
 
 
 def masked_pendulum() -> gym.Env:
@@ -59,10 +60,10 @@ def cpu_model() -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--episodes", type=int, default=2, help="episodes per env and way")
-    parser.add_argument("--n-envs", type=int, default=4)
-    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--n-envs", type=int, default=4, help="sub-envs acting at once")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"CPU: {cpu_model()}, torch {torch.__version__}, {args.threads} thread(s)")

@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 import apple_envs  # noqa: F401  (registers the ids)
+from sb3_apple.experiments import HelpFormatter
 
 DEFAULT_IDS = ["CircleSquare-v0", "CircleSquareHideAndSeek-v0", "TactileMNIST-v0", "TactileMNISTVolume-v0", "Toolbox-v0",
                "MHSB-v0"]
@@ -39,10 +40,10 @@ def steps_per_second(env: gym.Env | gym.vector.VectorEnv, num_steps: int) -> flo
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--ids", nargs="+", default=DEFAULT_IDS)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--ids", nargs="+", default=DEFAULT_IDS, help="env ids to time")
     parser.add_argument("--steps", type=int, default=5000, help="steps per measurement (batched: steps of the batch)")
-    parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 4, 16])
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 4, 16], help="batch sizes to time")
     parser.add_argument("--cache", default=None, help="object cache folder (default: a fresh one, to time the build)")
     args = parser.parse_args()
     os.environ["APPLE_ENVS_CACHE"] = args.cache or tempfile.mkdtemp(prefix="apple_envs_bench_")

@@ -39,7 +39,7 @@ export PYTHONPATH=$root${PYTHONPATH:+:$PYTHONPATH}
 export APPLE_ENVS_CACHE=$prepared/cache  # the tactile objects, built beforehand (building needs scikit-image)
 
 echo "== update throughput (fixed batch, then learn() at the final UTD)"
-timeout 300 python3 benchmarks/update_throughput.py --devices "$device" --algorithms crossq sac --inputs glimpse tactile \
+timeout 300 python3 benchmarks/update_throughput.py --devices "$device" --methods crossq sac --inputs glimpse tactile \
     --threads 1 --seconds "$seconds" --env-steps "$env_steps"
 
 echo "== TactileMNIST-v0 AppleCrossQ, $train_steps env steps of the 5M-step schedule"

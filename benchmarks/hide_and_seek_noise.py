@@ -18,6 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 import apple_envs  # noqa: F401  (registers the ids)
+from sb3_apple.experiments import HelpFormatter
 
 
 def base_returns(env: gym.vector.VectorEnv, episodes: int, move: bool, seed: int) -> np.ndarray:
@@ -37,9 +38,9 @@ def base_returns(env: gym.vector.VectorEnv, episodes: int, move: bool, seed: int
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--episodes", type=int, default=16_000)
-    parser.add_argument("--num-envs", type=int, default=64)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--episodes", type=int, default=16_000, help="episodes per policy")
+    parser.add_argument("--num-envs", type=int, default=64, help="batched envs")
     args = parser.parse_args()
     envs = {"ours": "apple_envs/CircleSquareHideAndSeek-v0"}
     if importlib.util.find_spec("ap_gym") is not None:

@@ -10,19 +10,15 @@ correct_label_prob) and ``<out>.png``, with the paper's final-policy curves (``e
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from reproduce import paper_curve
-from train_curve import METHODS
-
 from sb3_apple.common.callbacks import evaluate_active_perception, evaluation_env_id
 from sb3_apple.common.vec_env import make_active_perception_vec_env
+from sb3_apple.experiments import METHODS, HelpFormatter, PaperCurves, default_paper_curves
 
-# The paper's per-glance curves of the final policy, by metric (read through reproduce.py's name mapping)
+# The paper's per-glance curves of the final policy, by metric (looked up with the names reproduce.py uses)
 PAPER_VEC_FILES = {"accuracy": "eval_acc_vec", "correct_label_prob": "eval_clp_vec"}
 
 
@@ -38,15 +34,21 @@ def glance_curves(model, env_id: str, num_episodes: int) -> dict[str, np.ndarray
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", type=Path, required=True)
-    parser.add_argument("--method", choices=sorted(METHODS), default="crossq", help="which class saved the model")
-    parser.add_argument("--env", default="TactileMNIST-v0")
-    parser.add_argument("--episodes", type=int, default=500)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--model", type=Path, required=True, help="a saved model (.zip)")
+    parser.add_argument("--method", choices=sorted(METHODS), default="crossq", help="the method that saved the model")
+    parser.add_argument("--env", default="TactileMNIST-v0", help="env id (evaluated on its -test split if any)")
+    parser.add_argument("--episodes", type=int, default=500, help="evaluation episodes")
     parser.add_argument("--out", type=Path, required=True, help="path without suffix")
+    parser.add_argument("--paper-curves", type=Path, default=default_paper_curves(),
+                        help="the paper's apple_paper_curves folder, drawn dashed (default: "
+                             "shared/reference/apple_paper_curves beside this checkout, if it is there)")
     args = parser.parse_args()
+    paper_curves = PaperCurves(args.paper_curves)
+    if paper_curves.folder is None:
+        print("The paper's curves are not at hand (pass --paper-curves): only ours are drawn.")
 
-    model = METHODS[args.method][0].load(args.model)
+    model = METHODS[args.method].algorithm.load(args.model)
     curves = glance_curves(model, args.env, args.episodes)
     if not curves:
         raise SystemExit(f"{args.env} reports no classification metrics per glance.")
@@ -64,7 +66,7 @@ def main() -> None:
     figure, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 3.6))
     for axis, (metric, values) in zip(np.atleast_1d(axes), curves.items(), strict=False):
         axis.plot(steps, values, marker="o", label=f"{args.method} (ours)")
-        paper = paper_curve(args.env, args.method, PAPER_VEC_FILES[metric])  # MHSB-v0: HAMTactileClassification-v0's
+        paper = paper_curves.curve(args.env, args.method, PAPER_VEC_FILES[metric])  # MHSB-v0: HAMTactileClassification
         if paper is not None:
             axis.plot(paper["x"], paper["y_mean"], linestyle="--", label=f"{args.method} (paper)")
         axis.set_xlabel("glances")

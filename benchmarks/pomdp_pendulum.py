@@ -26,6 +26,7 @@ from apple_envs import ActivePerceptionWrapper
 from sb3_apple import AppleSAC
 from sb3_apple.common.callbacks import evaluate_active_perception
 from sb3_apple.common.vec_env import make_active_perception_vec_env
+from sb3_apple.experiments import HelpFormatter
 
 
 def masked_pendulum() -> gym.Env:
@@ -62,7 +63,7 @@ def run_random(seed: int, episodes: int) -> float:
     return float(np.mean(returns))
 
 
-AGENTS = {
+METHODS = {
     "apple_sac": "AppleSAC (memory)",
     "sac": "SB3 SAC (no memory)",
     "random": "random policy",
@@ -71,14 +72,14 @@ AGENTS = {
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=10_000)
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
-    parser.add_argument("--episodes", type=int, default=10)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--steps", type=int, default=10_000, help="env steps per run")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="seeds of every method")
+    parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes")
     parser.add_argument("--batch-size", type=int, default=2, help="AppleSAC batch, in 200-step episodes")
-    parser.add_argument("--learning-starts", type=int, default=1000)
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--agents", nargs="+", default=list(AGENTS), choices=list(AGENTS))
+    parser.add_argument("--learning-starts", type=int, default=1000, help="random steps before updates")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS), help="what to train")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"masked Pendulum-v1, {args.steps} steps, evaluation return over {args.episodes} episodes")
@@ -88,8 +89,8 @@ def main() -> None:
         "random": lambda seed: run_random(seed, args.episodes),
         "sac_full": lambda seed: run_sb3_sac(args.steps, seed, args.episodes, args.learning_starts, masked=False),
     }
-    for agent in args.agents:
-        name, start = AGENTS[agent], time.perf_counter()
+    for agent in args.methods:
+        name, start = METHODS[agent], time.perf_counter()
         returns = [runs[agent](seed) for seed in args.seeds]
         minutes = (time.perf_counter() - start) / 60
         print(f"{name:<22} return {np.mean(returns):8.1f} +- {np.std(returns):6.1f} "

@@ -43,6 +43,7 @@ import apple_envs
 from apple_envs.fuzz import malformed_actions
 from sb3_apple import AppleCrossQ
 from sb3_apple.common.callbacks import load_checkpoint
+from sb3_apple.experiments import HelpFormatter
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 SLOW_STEP_SECONDS = 10.0  # a step slower than this counts as a hang
@@ -255,12 +256,12 @@ def same_seed_runs_agree() -> bool:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--steps-per-id", type=int, default=4000, help="random env steps per id (2 sub-envs)")
-    parser.add_argument("--kills", type=int, default=9)
+    parser.add_argument("--kills", type=int, default=9, help="kills of the training run, at most")
     parser.add_argument("--train-steps", type=int, default=2000, help="length of the killed training run")
     parser.add_argument("--flips", type=int, default=30, help="damaged copies of each file")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the kill times and bit flips")
     parser.add_argument("--out", type=Path, required=True, help="scratch folder (outside the repository)")
     args = parser.parse_args()
     torch.set_num_threads(1)

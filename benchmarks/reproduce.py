@@ -17,33 +17,23 @@ at the same step. Outputs, in the format of ``shared/reference/apple_paper_curve
 from __future__ import annotations
 
 import argparse
-import csv
 import os
-import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from train_curve import METHODS, parse_overrides, train_run
+from sb3_apple.experiments import (
+    METHODS,
+    PAPER_STEPS,
+    HelpFormatter,
+    PaperCurves,
+    default_paper_curves,
+    parse_overrides,
+    read_columns,
+    train_run,
+)
 
-PAPER_CURVES = Path(__file__).resolve().parents[2] / "shared" / "reference" / "apple_paper_curves"
-# The paper's run length per env (its x axis ends there)
-PAPER_STEPS = {
-    "CircleSquare-v0": 250_000,
-    "CircleSquareHideAndSeek-v0": 250_000,
-    "CIFAR10-v0": 2_500_000,
-    "TactileMNIST-v0": 5_000_000,
-    "TactileMNISTVolume-v0": 5_000_000,
-    "Toolbox-v0": 10_000_000,
-    "HAMTactileClassification-v0": 1_000_000,
-    "MHSB-v0": 1_000_000,
-}
-# Our ids whose paper data sits under another name
-PAPER_NAMES = {"MHSB-v0": "HAMTactileClassification-v0"}
-# Methods that the paper ran only in a longer experiment (CircleSquare, 10M steps), under that experiment's name
-PAPER_METHODS = {"ppo": "ppo_long", "ppo_lstm": "ppo_ham_long"}
 # Which metric each env's curves show
 CURVE_METRIC = {"TactileMNISTVolume-v0": "error", "Toolbox-v0": "error", "CircleSquareHideAndSeek-v0": "base_return"}
 # Metrics with one value per evaluation (no final/average, no training twin), filed as <metric>.csv
@@ -63,12 +53,6 @@ def curve_columns(metric: str) -> dict[str, str]:
         return {metric: metric}
     return {f"{prefix}_{kind}": f"{column_prefix}{metric}_{kind}"
             for prefix, column_prefix in (("eval", ""), ("train", "train_")) for kind in ("final", "avg")}
-
-
-def read_columns(path: Path) -> dict[str, np.ndarray]:
-    with path.open() as file:
-        rows = list(csv.DictReader(file))
-    return {key: np.array([float(row[key]) for row in rows]) for key in rows[0]} if rows else {}
 
 
 def write_curve(path: Path, x: np.ndarray, values: np.ndarray) -> None:
@@ -106,15 +90,7 @@ def aggregate(env_dir: Path, method: str, seeds: list[int], metric: str) -> dict
     return written
 
 
-def paper_curve(env: str, method: str, name: str) -> dict[str, np.ndarray] | None:
-    folder = PAPER_CURVES / PAPER_NAMES.get(env, env)
-    if not (folder / method).exists():
-        method = PAPER_METHODS.get(method, method)
-    path = folder / method / f"{name}.csv"
-    return read_columns(path) if path.exists() else None
-
-
-def plot(env: str, env_dir: Path, methods: list[str], metric: str) -> list[Path]:
+def plot(env: str, env_dir: Path, methods: list[str], metric: str, paper: PaperCurves) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -141,11 +117,11 @@ def plot(env: str, env_dir: Path, methods: list[str], metric: str) -> list[Path]
                                       color=color, alpha=0.2, linewidth=0)
                     break
             for name in names:
-                paper = paper_curve(env, method, name)
-                if paper is not None:
-                    axis.plot(paper["x"], paper["y_mean"], color=color, linestyle="--", label=f"{method} (paper)")
-                    axis.fill_between(paper["x"], paper["y_mean"] - paper["y_std"], paper["y_mean"] + paper["y_std"],
-                                      color=color, alpha=0.1)
+                theirs = paper.curve(env, method, name)
+                if theirs is not None:
+                    axis.plot(theirs["x"], theirs["y_mean"], color=color, linestyle="--", label=f"{method} (paper)")
+                    axis.fill_between(theirs["x"], theirs["y_mean"] - theirs["y_std"],
+                                      theirs["y_mean"] + theirs["y_std"], color=color, alpha=0.1)
                     break
         if our_last_step:
             # Zoom on the steps we ran, with some of the paper's curve beyond them for context.
@@ -163,8 +139,9 @@ def plot(env: str, env_dir: Path, methods: list[str], metric: str) -> list[Path]
     return paths
 
 
-def summary(env: str, env_dir: Path, methods: list[str], metric: str) -> list[str]:
-    """Ours against the paper's at our last step (the paper's curve interpolated there)."""
+def summary(env: str, env_dir: Path, methods: list[str], metric: str, paper: PaperCurves) -> list[str]:
+    """Ours against the paper's at our last step (the paper's curve interpolated there; "n/a" where the paper has no
+    such curve, "no --paper-curves" without the paper's data)."""
     lines = [f"{'method':<14} {'curve':<12} {'steps':>8} {'ours':>16} {'paper':>16}"]
     for method in methods:
         for name in curve_columns(metric):
@@ -173,32 +150,41 @@ def summary(env: str, env_dir: Path, methods: list[str], metric: str) -> list[st
                 continue
             curve = read_columns(ours)
             step, mean, std = curve["x"][-1], curve["y_mean"][-1], curve["y_std"][-1]
-            paper = paper_curve(env, method, name) or paper_curve(env, method, name.replace("eval", "train"))
-            paper_text = "n/a"
-            if paper is not None:
-                paper_text = f"{np.interp(step, paper['x'], paper['y_mean']):.3f}"
+            theirs = paper.curve(env, method, name) or paper.curve(env, method, name.replace("eval", "train"))
+            paper_text = "n/a" if paper.folder is not None else "no --paper-curves"
+            if theirs is not None:
+                paper_text = f"{np.interp(step, theirs['x'], theirs['y_mean']):.3f}"
             lines.append(f"{method:<14} {name:<12} {int(step):>8} {mean:>9.3f} +- {std:.3f} {paper_text:>16}")
     return lines
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env", default="CircleSquare-v0")
-    parser.add_argument("--methods", nargs="+", default=["crossq"], choices=sorted(METHODS))
-    parser.add_argument("--seeds", nargs="+", type=int, default=[0])
-    parser.add_argument("--steps", type=int, required=True)
-    parser.add_argument("--schedule-steps", type=int, default=None, help="default: the paper's run length")
-    parser.add_argument("--out", type=Path, required=True)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--env", default="CircleSquare-v0", help="env id (the paper's figure)")
+    parser.add_argument("--methods", nargs="+", default=["crossq"], choices=sorted(METHODS),
+                        help="the paper's method names")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0], help="seeds of every method")
+    parser.add_argument("--steps", type=int, required=True, help="env steps per run")
+    parser.add_argument("--schedule-steps", type=int, default=None,
+                        help="horizon of the UTD/LR schedules (default: the paper's run length for --env)")
+    parser.add_argument("--out", type=Path, required=True, help="sweep folder (re-running the command resumes it)")
     parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes")
-    parser.add_argument("--eval-every", type=int, default=5000)
-    parser.add_argument("--eval-episodes", type=int, default=200)
-    parser.add_argument("--checkpoint-every", type=int, default=5000)
+    parser.add_argument("--eval-every", type=int, default=5000, help="env steps between evaluations")
+    parser.add_argument("--eval-episodes", type=int, default=200, help="episodes per evaluation")
+    parser.add_argument("--checkpoint-every", type=int, default=5000, help="env steps between checkpoints")
     parser.add_argument("--override", nargs="*", default=[], help="preset fields, e.g. learning_starts=1000")
-    parser.add_argument("--backend", choices=["processes", "ray"], default="processes")
+    parser.add_argument("--backend", choices=["processes", "ray"], default="processes",
+                        help="where the runs go: local processes (--jobs) or a Ray cluster")
+    parser.add_argument("--paper-curves", type=Path, default=default_paper_curves(),
+                        help="the paper's apple_paper_curves folder, drawn dashed and summarized beside ours "
+                             "(default: shared/reference/apple_paper_curves beside this checkout, if it is there)")
     parser.add_argument("--also", nargs="*", default=[], choices=sorted(METHODS),
                         help="methods aggregated by an earlier command (e.g. with other seeds): drawn and summarized "
                              "beside --methods, not trained")
     args = parser.parse_args()
+    paper = PaperCurves(args.paper_curves)
+    if paper.folder is None:
+        print("The paper's curves are not at hand (pass --paper-curves): only ours are drawn and summarized.")
     schedule_steps = args.schedule_steps or PAPER_STEPS.get(args.env, args.steps)
     env_dir = args.out / args.env
     overrides = parse_overrides(args.override)
@@ -227,8 +213,8 @@ def main() -> None:
     for method in args.methods:
         aggregate(env_dir, method, args.seeds, metric)
     shown = [*args.also, *(method for method in args.methods if method not in args.also)]
-    plot(args.env, env_dir, shown, metric)
-    print("\n".join(summary(args.env, env_dir, shown, metric)))
+    plot(args.env, env_dir, shown, metric, paper)
+    print("\n".join(summary(args.env, env_dir, shown, metric, paper)))
 
 
 if __name__ == "__main__":

@@ -32,9 +32,9 @@ from pathlib import Path
 import torch
 
 import apple_envs  # noqa: F401  (registers the ids)
-from sb3_apple import AppleCrossQ, AppleSAC
+from sb3_apple.experiments import METHODS, HelpFormatter
 
-ALGORITHMS = {"crossq": AppleCrossQ, "sac": AppleSAC}
+TIMED_METHODS = ["crossq", "sac"]
 
 
 def make_env(kind: str) -> str:
@@ -80,7 +80,7 @@ REPOSITORY = Path(__file__).resolve().parents[1]
 
 def measure_in_tree(tree: Path, args: argparse.Namespace, name: str, kind: str, device: str) -> dict:
     """One measurement in a new process that imports sb3_apple and apple_envs from ``tree``."""
-    command = [sys.executable, __file__, "--worker", "--devices", device, "--algorithms", name, "--inputs", kind,
+    command = [sys.executable, __file__, "--worker", "--devices", device, "--methods", name, "--inputs", kind,
                "--threads", str(args.threads), "--seconds", str(args.seconds), "--env-steps", str(args.env_steps)]
     environment = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": str(args.threads)}
     output = subprocess.run(command, env=environment, cwd=tree, capture_output=True, text=True, check=True).stdout
@@ -98,7 +98,7 @@ def compare_with_baseline(args: argparse.Namespace) -> None:
             print(f"{'algorithm':<10} {'input':<8} {'device':<6} {'baseline updates/s':>19} {'current updates/s':>18} "
                   f"{'ratio':>6}")
             for device in args.devices:
-                for name in args.algorithms:
+                for name in args.methods:
                     for kind in args.inputs:
                         rates: dict[str, list[float]] = {"baseline": [], "current": []}
                         for _ in range(args.repeats):
@@ -115,13 +115,15 @@ def compare_with_baseline(args: argparse.Namespace) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--devices", nargs="+", default=["cpu", "cuda"] if torch.cuda.is_available() else ["cpu"])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--devices", nargs="+", default=["cpu", "cuda"] if torch.cuda.is_available() else ["cpu"],
+                        help="devices to time")
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     parser.add_argument("--seconds", type=float, default=10.0, help="measuring time per update benchmark")
     parser.add_argument("--env-steps", type=int, default=400, help="env steps of the learn() benchmark")
-    parser.add_argument("--algorithms", nargs="+", default=list(ALGORITHMS), choices=list(ALGORITHMS))
-    parser.add_argument("--inputs", nargs="+", default=["glimpse", "tactile"], choices=["glimpse", "tactile"])
+    parser.add_argument("--methods", nargs="+", default=TIMED_METHODS, choices=TIMED_METHODS, help="which to time")
+    parser.add_argument("--inputs", nargs="+", default=["glimpse", "tactile"], choices=["glimpse", "tactile"],
+                        help="CircleSquare glimpses or TactileMNIST images (ViT)")
     parser.add_argument("--baseline", default=None, help="a git ref to time side by side with the current tree")
     parser.add_argument("--repeats", type=int, default=2, help="alternating measurements per side (--baseline)")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -131,7 +133,7 @@ def main() -> None:
         compare_with_baseline(args)
         return
     if args.worker:  # one update measurement, as JSON, for compare_with_baseline
-        rate, _, _ = updates_per_second(ALGORITHMS[args.algorithms[0]], args.inputs[0], args.devices[0], args.seconds)
+        rate, _, _ = updates_per_second(METHODS[args.methods[0]].algorithm, args.inputs[0], args.devices[0], args.seconds)
         import sb3_apple
 
         print(json.dumps({"updates_per_s": rate, "package": sb3_apple.__file__}))
@@ -140,9 +142,9 @@ def main() -> None:
     print(f"{'algorithm':<10} {'input':<8} {'device':<6} {'batch':>9} {'updates/s':>10} {'env steps/s':>12} "
           f"{'(UTD)':>6} {'B/transition':>13}")
     for device in args.devices:
-        for name in args.algorithms:
+        for name in args.methods:
             for kind in args.inputs:
-                algorithm = ALGORITHMS[name]
+                algorithm = METHODS[name].algorithm
                 rate, batch_size, bytes_per_transition = updates_per_second(algorithm, kind, device, args.seconds)
                 env_rate, utd = env_steps_per_second(algorithm, kind, device, args.env_steps)
                 print(f"{name:<10} {kind:<8} {device:<6} {f'{batch_size}x17':>9} {rate:>10.1f} {env_rate:>12.1f} "

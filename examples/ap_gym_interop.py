@@ -8,12 +8,13 @@ import argparse
 from sb3_apple import AppleCrossQ
 from sb3_apple.common.callbacks import evaluate_active_perception
 from sb3_apple.common.vec_env import make_active_perception_vec_env
+from sb3_apple.experiments import HelpFormatter
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=20_000)
-    parser.add_argument("--eval-episodes", type=int, default=100)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--steps", type=int, default=20_000, help="env steps to train for")
+    parser.add_argument("--eval-episodes", type=int, default=100, help="evaluation episodes")
     args = parser.parse_args()
     try:
         import ap_gym

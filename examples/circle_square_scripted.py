@@ -10,13 +10,14 @@ import argparse
 
 from apple_envs.glimpse import CircleSquareVectorEnv
 from apple_envs.glimpse.scripted import CircleSquareScriptedAgent, evaluate_agent
+from sb3_apple.experiments import HelpFormatter
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--episodes", type=int, default=2000, help="evaluation episodes per policy")
     parser.add_argument("--num-envs", type=int, default=16, help="batched envs")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
     args = parser.parse_args()
 
     results = {}

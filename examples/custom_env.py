@@ -19,6 +19,7 @@ from apple_envs import ActivePerceptionVectorEnv, MSELoss
 from sb3_apple import AppleCrossQ
 from sb3_apple.common.callbacks import evaluate_active_perception
 from sb3_apple.common.vec_env import make_active_perception_vec_env
+from sb3_apple.experiments import HelpFormatter
 
 
 class BeaconVectorEnv(ActivePerceptionVectorEnv):
@@ -89,9 +90,9 @@ class BeaconVectorEnv(ActivePerceptionVectorEnv):
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=20_000)
-    parser.add_argument("--eval-episodes", type=int, default=200)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--steps", type=int, default=20_000, help="env steps to train for")
+    parser.add_argument("--eval-episodes", type=int, default=200, help="evaluation episodes")
     args = parser.parse_args()
 
     model = AppleCrossQ(BeaconVectorEnv(4), learning_starts=min(5000, args.steps // 2))

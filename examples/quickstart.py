@@ -12,14 +12,15 @@ import argparse
 from sb3_apple import AppleCrossQ
 from sb3_apple.common.callbacks import evaluate_active_perception
 from sb3_apple.common.vec_env import make_active_perception_vec_env
+from sb3_apple.experiments import HelpFormatter
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--steps", type=int, default=75_000, help="env steps to train for")
     parser.add_argument("--schedule-steps", type=int, default=250_000, help="horizon of the UTD/LR schedules")
-    parser.add_argument("--eval-episodes", type=int, default=500)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--eval-episodes", type=int, default=500, help="evaluation episodes on the test split")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the model and its envs")
     args = parser.parse_args()
 
     model = AppleCrossQ("CircleSquare-v0", schedule_horizon=args.schedule_steps, seed=args.seed)

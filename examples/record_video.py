@@ -19,10 +19,8 @@ import imageio.v2 as imageio
 import numpy as np
 
 import apple_envs  # noqa: F401  (registers the ids)
-from sb3_apple import AppleCrossQ, AppleRND, AppleSAC
 from sb3_apple.common.callbacks import evaluation_env_id
-
-ALGORITHMS = {"crossq": AppleCrossQ, "sac": AppleSAC, "rand_act": AppleRND}
+from sb3_apple.experiments import METHODS, HelpFormatter
 
 
 def record_episodes(model, env_id: str, num_episodes: int, seed: int = 0, hold_frames: int = 2) -> list[np.ndarray]:
@@ -45,20 +43,20 @@ def record_episodes(model, env_id: str, num_episodes: int, seed: int = 0, hold_f
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--model", type=Path, help="a saved model (.zip); without it, --train-steps trains one")
-    parser.add_argument("--algorithm", choices=sorted(ALGORITHMS), default="crossq")
-    parser.add_argument("--env", default="CircleSquare-v0")
-    parser.add_argument("--train-steps", type=int, default=5000)
+    parser.add_argument("--method", choices=sorted(METHODS), default="crossq", help="the paper's method name")
+    parser.add_argument("--env", default="CircleSquare-v0", help="env id")
+    parser.add_argument("--train-steps", type=int, default=5000, help="env steps to train for without --model")
     parser.add_argument("--schedule-steps", type=int, default=None,
                         help="horizon of the UTD/LR schedules when training (default: --train-steps; the paper's run "
                              "length keeps a brief run at the schedule's start, e.g. 5000000 for TactileMNIST)")
-    parser.add_argument("--episodes", type=int, default=4)
-    parser.add_argument("--fps", type=int, default=4)
+    parser.add_argument("--episodes", type=int, default=4, help="episodes in the video")
+    parser.add_argument("--fps", type=int, default=4, help="frames per second")
     parser.add_argument("--out", type=Path, required=True, help="path without suffix: writes .mp4 and .gif")
     args = parser.parse_args()
 
-    algorithm = ALGORITHMS[args.algorithm]
+    algorithm = METHODS[args.method].algorithm
     if args.model is not None:
         model = algorithm.load(args.model)
     else:

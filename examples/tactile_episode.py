@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 import apple_envs  # noqa: F401  (registers the ids)
+from sb3_apple.experiments import HelpFormatter
 
 ENV_IDS = ["TactileMNIST-v0", "TactileMNISTVolume-v0", "Toolbox-v0"]
 
@@ -40,9 +41,9 @@ def episode_frames(env_id: str, seed: int, snapshots: list[int]) -> list[np.ndar
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", type=Path, default=Path("tactile_envs.png"))
-    parser.add_argument("--seed", type=int, default=0)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("tactile_envs.png"), help="image to write")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the episodes")
     args = parser.parse_args()
     rows = []
     for env_id in ENV_IDS:

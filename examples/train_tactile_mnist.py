@@ -1,6 +1,6 @@
 """Train AppleSAC or AppleCrossQ on TactileMNIST with evaluation on held-out digits, TensorBoard and checkpoints.
 
-    python examples/train_tactile_mnist.py --algorithm crossq --steps 5000000 --out runs/tactile_mnist
+    python examples/train_tactile_mnist.py --method crossq --steps 5000000 --out runs/tactile_mnist
     tensorboard --logdir runs/tactile_mnist/tb
 
 Run the same command again after an interruption and it resumes from the last checkpoint (model, optimizer, replay
@@ -11,7 +11,6 @@ steps per second with the ViT, so use a GPU for full runs.
 import argparse
 from pathlib import Path
 
-from sb3_apple import AppleCrossQ, AppleSAC
 from sb3_apple.common.callbacks import (
     AppleEvalCallback,
     AtomicCheckpointCallback,
@@ -19,27 +18,27 @@ from sb3_apple.common.callbacks import (
     load_checkpoint,
 )
 from sb3_apple.common.vec_env import make_active_perception_vec_env
+from sb3_apple.experiments import METHODS, HelpFormatter
 
-ALGORITHMS = {"crossq": AppleCrossQ, "sac": AppleSAC}
 ENV_ID = "TactileMNIST-v0"
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--algorithm", choices=sorted(ALGORITHMS), default="crossq")
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--method", choices=["crossq", "sac"], default="crossq", help="APPLE-CrossQ or APPLE-SAC")
     parser.add_argument("--steps", type=int, default=5_000_000, help="env steps in total (a resumed run counts on)")
-    parser.add_argument("--out", type=Path, default=Path("runs/tactile_mnist"))
-    parser.add_argument("--eval-every", type=int, default=50_000)
-    parser.add_argument("--eval-episodes", type=int, default=200)
-    parser.add_argument("--checkpoint-every", type=int, default=50_000)
-    parser.add_argument("--learning-starts", type=int, default=5000)
+    parser.add_argument("--out", type=Path, default=Path("runs/tactile_mnist"), help="run folder (re-running resumes it)")
+    parser.add_argument("--eval-every", type=int, default=50_000, help="env steps between evaluations")
+    parser.add_argument("--eval-episodes", type=int, default=200, help="episodes per evaluation")
+    parser.add_argument("--checkpoint-every", type=int, default=50_000, help="env steps between checkpoints")
+    parser.add_argument("--learning-starts", type=int, default=5000, help="random steps before updates")
     parser.add_argument("--buffer-size", type=int, default=None, help="transitions (default: the preset's 3M)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the model, its envs and its evaluations")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch CPU threads (default 1: more gain little on small boxes and lose much when shared)")
     args = parser.parse_args()
 
-    algorithm = ALGORITHMS[args.algorithm]
+    algorithm = METHODS[args.method].algorithm
     checkpoint = args.out / "checkpoint"
     model = load_checkpoint(algorithm, checkpoint, tensorboard_log=str(args.out / "tb"))
     if model is not None:
@@ -64,7 +63,7 @@ def main() -> None:
     remaining = args.steps - model.num_timesteps
     if remaining > 0:
         model.learn(remaining, callback=callbacks, reset_num_timesteps=model.num_timesteps == 0,
-                    tb_log_name=args.algorithm, progress_bar=True)
+                    tb_log_name=args.method, progress_bar=True)
         callbacks[1].save()
 
     results = evaluate_active_perception(model, make_active_perception_vec_env("TactileMNIST-test-v0", 8), args.eval_episodes)

@@ -3,10 +3,10 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import CIFAR_RECORDS_PER_FILE, write_cifar10_binary
 
 from apple_envs.glimpse import CIFAR10Images, CircleSquareImages, CircleSquareVectorEnv, read_cifar10_binary
 from apple_envs.glimpse.scripted import CircleSquareScriptedAgent, evaluate_agent
-from conftest import CIFAR_RECORDS_PER_FILE, write_cifar10_binary
 
 
 def test_circle_square_images():

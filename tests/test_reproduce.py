@@ -83,21 +83,21 @@ def test_plot_glances(tmp_path):
     assert table.shape == (16, 3) and (tmp_path / "glances.png").exists()
 
 
-def test_paper_curves_of_mhsb_are_found_under_the_papers_name(tmp_path, monkeypatch):
-    sys.path.insert(0, str(BENCHMARKS))
-    import reproduce
+def test_paper_curves_of_mhsb_are_found_under_the_papers_name(tmp_path):
+    from sb3_apple.experiments import PaperCurves
 
     folder = tmp_path / "HAMTactileClassification-v0" / "crossq"
     folder.mkdir(parents=True)
     (folder / "eval_acc_vec.csv").write_text("x,y_mean,y_std\n0,0.5,0.1\n1,0.9,0.1\n")
-    monkeypatch.setattr(reproduce, "PAPER_CURVES", tmp_path)
-    curve = reproduce.paper_curve("MHSB-v0", "crossq", "eval_acc_vec")  # filed under the paper's name
+    curve = PaperCurves(tmp_path).curve("MHSB-v0", "crossq", "eval_acc_vec")  # filed under the paper's name
     np.testing.assert_array_equal(curve["y_mean"], [0.5, 0.9])
+    assert PaperCurves(None).curve("MHSB-v0", "crossq", "eval_acc_vec") is None  # no data at hand: nothing drawn
+    with pytest.raises(FileNotFoundError, match=r"--paper-curves .*nowhere is not a folder"):
+        PaperCurves(tmp_path / "nowhere")
 
 
 def test_a_run_trained_by_another_process_is_refused(tmp_path):
-    sys.path.insert(0, str(BENCHMARKS))
-    from train_curve import run_lock
+    from sb3_apple.experiments import run_lock
 
     run = tmp_path / "run"
     with run_lock(run):
@@ -113,8 +113,7 @@ def test_a_run_trained_by_another_process_is_refused(tmp_path):
 
 @pytest.mark.parametrize("method, overrides", [("ppo", {"n_steps": 16, "batch_size": 2}), ("ham", {"batch_size": 4})])
 def test_on_policy_methods_run_and_resume_by_name(method, overrides, tmp_path):
-    sys.path.insert(0, str(BENCHMARKS))
-    from train_curve import train_run
+    from sb3_apple.experiments import train_run
 
     out = tmp_path / method
     train_run(method, "CircleSquare-v0", 64, out, eval_every=32, eval_episodes=2, checkpoint_every=32,
@@ -145,8 +144,7 @@ def test_hide_and_seek_curves_are_base_returns_with_the_no_pred_ablation(tmp_pat
 
 
 def test_a_run_folder_moved_elsewhere_resumes_with_its_logs_in_the_new_place(tmp_path):
-    sys.path.insert(0, str(BENCHMARKS))
-    from train_curve import train_run
+    from sb3_apple.experiments import train_run
 
     first = tmp_path / "first"
     train_run("crossq", "CircleSquare-v0", 64, first, eval_every=32, eval_episodes=2, checkpoint_every=32,
