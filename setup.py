@@ -28,29 +28,32 @@ setup(
     py_modules=["_apple_envs_autoregister"],
     package_data={"apple_envs": ["version.txt", "py.typed"], "sb3_apple": ["py.typed"]},
     cmdclass={"build_py": BuildWithPthHook},
-    # The lower bounds are the versions the test suite was run with.
+    # Lower bounds: the oldest set that passes the suite, pinned in .ci/oldest-constraints.txt and run by
+    # .ci/oldest. Upper bounds: the next major version, and SB3/sb3-contrib's next minor one (we override eight of
+    # their private methods).
     install_requires=[
-        "torch>=2.15",
-        "stable-baselines3>=2.9.2",
-        "sb3-contrib>=2.9.2",
-        "gymnasium>=1.4",
-        "numpy>=2.4",
-        "trimesh>=5.2",
-        "shapely>=2.2",  # digit strokes and the wrench as polygons
-        "mapbox-earcut>=2.1",  # trimesh's triangulation when it extrudes those polygons
-        "scikit-image>=0.26",  # skeletonize: digits redrawn as strokes of a chosen width
-        "opencv-python-headless>=5.1",
-        "tensorboard>=2.22",
-        "scikit-learn>=1.9",
-        "tqdm>=4.70",
-        "rich>=15.0",  # with tqdm: SB3's progress bar
+        "torch>=2.4.1,<3",
+        "stable-baselines3>=2.7,<2.10",
+        "sb3-contrib>=2.7,<2.10",
+        "gymnasium>=1.1.1,<2",
+        "numpy>=2.0.2,<3",
+        "trimesh>=4.5,<6",
+        "shapely>=2.0.6,<3",  # digit strokes and the wrench as polygons
+        "mapbox-earcut>=1.0.3,<3",  # trimesh's triangulation when it extrudes those polygons
+        "scikit-image>=0.24,<1",  # skeletonize: digits redrawn as strokes of a chosen width
+        "opencv-python-headless>=4.10.0.84,<6",
+        "tensorboard>=2.17.1,<3",  # tensorboard_log=...: the curves to watch while a run goes, as in SB3
+        "scikit-learn>=1.5.2,<2",
+        "tqdm>=4.66.5,<5",  # learn(progress_bar=True) on a terminal (sb3_apple.common.progress)
+        "rich>=13.9.4,<16",  # with tqdm: SB3's progress bar, which ApplePPO and HAM use
     ],
     extras_require={
-        "test": ["pytest>=9.2", "ruff>=0.17", "matplotlib>=3.11", "imageio>=2.38", "imageio-ffmpeg>=0.8", "h5py>=3.16"],
-        "hdf5": ["h5py>=3.16"],  # HAM's objects.hdf5 for MHSB
+        "test": ["pytest>=8.3.5,<10", "ruff>=0.17", "matplotlib>=3.9.2,<4", "imageio>=2.35.1,<3",
+                 "imageio-ffmpeg>=0.5.1,<1", "h5py>=3.11,<4"],
+        "hdf5": ["h5py>=3.11,<4"],  # HAM's objects.hdf5 for MHSB
         "taxim": ["taxim[jax-cpu]>=1.4.1"],  # sensor="taxim"
-        "benchmarks": ["matplotlib>=3.11"],
-        "video": ["imageio>=2.38", "imageio-ffmpeg>=0.8"],
+        "benchmarks": ["matplotlib>=3.9.2,<4"],
+        "video": ["imageio>=2.35.1,<3", "imageio-ffmpeg>=0.5.1,<1"],
         "sweep": ["ray>=2.60"],
         "apgym": ["ap-gym>=0.7", "aiohttp>=3.9"],
     },

@@ -15,19 +15,23 @@ def run_example(name: str, *args: str) -> str:
     return result.stdout
 
 
+@pytest.mark.slow
 def test_quickstart():
     assert "final accuracy" in run_example("quickstart.py", "--steps", "96", "--eval-episodes", "4")
 
 
+@pytest.mark.slow
 def test_custom_env():
     assert "beacon position error" in run_example("custom_env.py", "--steps", "48", "--eval-episodes", "4")
 
 
+@pytest.mark.slow
 def test_scripted_agents():
     output = run_example("circle_square_scripted.py", "--episodes", "32")
     assert "gradient" in output and "random" in output
 
 
+@pytest.mark.slow
 def test_record_video(tmp_path):
     run_example("record_video.py", "--train-steps", "48", "--episodes", "1", "--out", str(tmp_path / "video"))
     assert (tmp_path / "video.gif").stat().st_size > 0 and (tmp_path / "video.mp4").stat().st_size > 0
@@ -38,11 +42,13 @@ def test_ap_gym_interop():
     assert "final accuracy" in run_example("ap_gym_interop.py", "--steps", "48", "--eval-episodes", "4")
 
 
+@pytest.mark.slow
 def test_tactile_episode_picture(tmp_path):
     output = run_example("tactile_episode.py", "--out", str(tmp_path / "tactile.png"))
     assert "wrote" in output and (tmp_path / "tactile.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_train_tactile_mnist_checkpoints_and_resumes(tmp_path):
     common = ["--out", str(tmp_path / "run"), "--eval-every", "32", "--eval-episodes", "2", "--checkpoint-every", "32",
               "--learning-starts", "32", "--buffer-size", "2048"]

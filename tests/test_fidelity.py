@@ -30,6 +30,7 @@ def _changed(before: list[torch.Tensor], module: torch.nn.Module) -> bool:
     return any(not torch.equal(a, b) for a, b in zip(before, module.parameters(), strict=False))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algorithm", [AppleRND, AppleGrid])
 def test_row04_rnd_and_grid_train_only_the_predictor_on_crossq_presets(algorithm):
     assert issubclass(algorithm, AppleCrossQ) and not algorithm.trains_critic and not algorithm.trains_actor
@@ -170,6 +171,7 @@ def _truncated_std(tensor: torch.Tensor) -> float:
     return float(tensor.detach().flatten().std())
 
 
+@pytest.mark.slow
 def test_row12_flax_initialisation():
     torch.manual_seed(0)
     layer = flax_initialize(torch.nn.Linear(400, 300))

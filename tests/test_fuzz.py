@@ -17,6 +17,7 @@ FUZZED_IDS = [env_id for env_id in apple_envs.all_env_ids() if not env_id.starts
 RANDOM_STEPS = 40
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", FUZZED_IDS)
 def test_random_and_malformed_actions(env_id):
     env = gym.make_vec(env_id, num_envs=2)

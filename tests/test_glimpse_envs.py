@@ -83,6 +83,7 @@ def test_render_colours_the_trail_by_confidence():
     assert gym.make("CircleSquare-v0").unwrapped.render() is None
 
 
+@pytest.mark.slow
 def test_scripted_policy_beats_random_policy():
     """The task carries information: following the gradient and looking at a corner beats wandering at random."""
     results = {

@@ -122,6 +122,7 @@ def test_ham_argument_errors():
         HAM("MHSB-v0", reward="accuracy")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algorithm, kwargs", [(ApplePPO, {"n_steps": 16, "batch_size": 2}), (HAM, {"batch_size": 4})])
 def test_ppo_and_ham_log_the_same_accuracy_metrics_as_apple(algorithm, kwargs, tmp_path):
     from stable_baselines3.common.logger import configure

@@ -27,6 +27,7 @@ def steps_of(curve: Path) -> list[int]:
     return [int(float(line.split(",")[0])) for line in curve.read_text().splitlines()[1:]]
 
 
+@pytest.mark.slow
 def test_killed_sweep_resumes_and_writes_reference_format(tmp_path):
     out = tmp_path / "sweep"
     command = [sys.executable, str(BENCHMARKS / "reproduce.py"), "--env", "CircleSquare-v0", "--steps", "320",
@@ -70,6 +71,7 @@ def test_ray_backend_runs_the_grid(tmp_path):
         assert (tmp_path / "ray" / "CircleSquare-v0" / "runs" / method / "seed_0" / "done").exists()
 
 
+@pytest.mark.slow
 def test_plot_glances(tmp_path):
     from sb3_apple import AppleCrossQ
 
@@ -111,6 +113,7 @@ def test_a_run_trained_by_another_process_is_refused(tmp_path):
     assert not (run / "lock").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method, overrides", [("ppo", {"n_steps": 16, "batch_size": 2}), ("ham", {"batch_size": 4})])
 def test_on_policy_methods_run_and_resume_by_name(method, overrides, tmp_path):
     from sb3_apple.experiments import train_run
@@ -127,6 +130,7 @@ def test_on_policy_methods_run_and_resume_by_name(method, overrides, tmp_path):
     assert [step // 32 for step in steps_of(out / "curve.csv")] == [1, 2, 3, 4]
 
 
+@pytest.mark.slow
 def test_hide_and_seek_curves_are_base_returns_with_the_no_pred_ablation(tmp_path):
     result = reproduce(tmp_path, 64, "--env", "CircleSquareHideAndSeek-v0", "--methods", "crossq", "crossq_no_pred",
                        "--eval-every", "32")
@@ -143,6 +147,7 @@ def test_hide_and_seek_curves_are_base_returns_with_the_no_pred_ablation(tmp_pat
     assert again.returncode == 0 and "crossq_no_pred" in again.stdout
 
 
+@pytest.mark.slow
 def test_a_run_folder_moved_elsewhere_resumes_with_its_logs_in_the_new_place(tmp_path):
     from sb3_apple.experiments import train_run
 

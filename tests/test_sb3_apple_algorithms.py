@@ -84,6 +84,7 @@ def test_predict_with_state_matches_the_batched_backbone():
     np.testing.assert_allclose(restarted["prediction"], predictions[0], atol=1e-5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_training_smoke_save_load_and_resume(algorithm, tmp_path):
     model = algorithm("CircleSquare-v0", schedule_horizon=5000, **SMALL)
@@ -139,6 +140,7 @@ def test_nan_loss_stops_training_with_a_named_error():
         model.learn(64, reset_num_timesteps=False)
 
 
+@pytest.mark.slow
 def test_sparse_env_trains_and_uses_the_weights():
     model = AppleCrossQ("CircleSquare-sparse-v0", **SMALL)
     assert model.target_layout.weighted
@@ -147,6 +149,7 @@ def test_sparse_env_trains_and_uses_the_weights():
     assert torch.all(weights[:, -1] == 1) and torch.all(weights[:, :-1] == 0)
 
 
+@pytest.mark.slow
 def test_no_prediction_env_trains():
     model = AppleCrossQ("CircleSquareHideAndSeekNoPrediction-v0", **SMALL)
     assert model.target_layout.prediction_dim == 0
@@ -183,6 +186,7 @@ def test_evaluation_reports_the_base_return_without_the_loss():
     assert results["base_return"] - results["return"] < 32 * 20  # 32 steps of a normalized cross-entropy
 
 
+@pytest.mark.slow
 def test_logged_metrics(tmp_path):
     from stable_baselines3.common.logger import configure
 
@@ -215,6 +219,7 @@ def test_ap_gym_circle_square_trains():
         gym.registry.update(saved)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_vision_preset_trains_on_tactile_mnist(algorithm, tmp_path):
     model = algorithm("TactileMNIST-v0", schedule_horizon=5_000_000, buffer_size=4096, **SMALL)
@@ -231,6 +236,7 @@ def test_vision_preset_trains_on_tactile_mnist(algorithm, tmp_path):
     assert test_env.action_space.contains(action)
 
 
+@pytest.mark.slow
 def test_memory_crossq_trains_a_plain_pomdp_through_the_wrapper():
     import gymnasium as gym
     from gymnasium.wrappers import TransformObservation
@@ -270,6 +276,7 @@ def test_rnd_actions_ignore_the_observations_and_it_trains_the_predictor(tmp_pat
     assert not AppleRND.load(tmp_path / "rnd").trains_actor
 
 
+@pytest.mark.slow
 def test_lstm_backbone_trains():
     model = AppleCrossQ("CircleSquare-v0", backbone="lstm", schedule_horizon=5000, **SMALL)
     assert type(model.policy.backbone.temporal).__name__ == "LSTMTemporalModel"
@@ -312,6 +319,7 @@ def test_grid_actions_ignore_what_is_sensed_and_it_trains(tmp_path):
     assert AppleGrid.load(tmp_path / "grid").grid_step_length == pytest.approx(0.2)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_pure_rl_learns_the_prediction_from_the_reward_only(algorithm, tmp_path):
     model = algorithm("CircleSquare-v0", pure_rl=True, schedule_horizon=5000, **SMALL)
@@ -329,6 +337,7 @@ def test_pure_rl_learns_the_prediction_from_the_reward_only(algorithm, tmp_path)
     assert algorithm.load(tmp_path / "pure").pure_rl
 
 
+@pytest.mark.slow
 def test_learn_sets_the_documented_cpu_thread_count_and_none_leaves_it():
     previous = torch.get_num_threads()
     try:
@@ -374,6 +383,7 @@ def test_evaluation_csv_is_cut_to_the_step_the_run_starts_from(tmp_path):
     assert log.read_text() == "step,accuracy_final\n"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("failing", ["model", "replay_buffer", "manifest"])
 def test_a_checkpoint_killed_at_any_write_point_leaves_the_previous_pair(tmp_path, monkeypatch, failing):
     from sb3_apple.common import callbacks
@@ -458,6 +468,7 @@ def test_damaged_or_foreign_model_files_get_one_error_that_names_the_file(tmp_pa
     assert AppleCrossQ.load(tmp_path / "crossq").num_timesteps == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("field", ["ep_info_buffer", "observation_space", "preset"])
 def test_loading_a_crafted_model_file_runs_no_code_unless_trusted(tmp_path, field):
     import base64
@@ -551,6 +562,7 @@ def test_sb3_hyperparameter_attributes_take_effect_or_refuse():
         sac.target_update_interval = 2
 
 
+@pytest.mark.slow
 def test_progress_lines_name_the_run_and_estimate_the_time_left_from_the_schedule():
     import io
 
@@ -585,6 +597,7 @@ def test_gymnasium_async_vector_envs_train_like_their_sync_twin():
         torch.testing.assert_close(buffers["async"]._storage()[name], tensor, msg=name)
 
 
+@pytest.mark.slow
 def test_two_resumes_of_one_checkpoint_continue_alike(tmp_path):
     from sb3_apple.common.callbacks import load_checkpoint, save_checkpoint
 
@@ -624,6 +637,7 @@ class _StopAt(BaseCallback):
         return self.num_timesteps < self.step
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "algorithm, kwargs",
     [(AppleCrossQ, SMALL), (ApplePPO, dict(n_envs=2, n_steps=20, batch_size=2, n_epochs=2, seed=0))],
@@ -660,6 +674,7 @@ def test_kill_and_resume_gives_the_curve_of_an_uninterrupted_run(tmp_path, algor
     assert [e["accuracy"].tolist() for e in resumed.episode_metrics] == [e["accuracy"].tolist() for e in whole.episode_metrics]
 
 
+@pytest.mark.slow
 def test_a_resumed_run_hides_from_tensorboard_what_the_killed_process_logged_after_its_checkpoint(tmp_path):
     from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
 

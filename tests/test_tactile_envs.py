@@ -406,6 +406,7 @@ def grid_touch_features(env: TactileMNISTVectorEnv, grid: np.ndarray) -> np.ndar
     return np.array(features)
 
 
+@pytest.mark.slow
 def test_a_fixed_grid_of_touches_carries_the_class():
     """Information check: 1-nearest-neighbour on the images of 25 touches beats chance (0.1) by a wide margin."""
     from sklearn.neighbors import KNeighborsClassifier
