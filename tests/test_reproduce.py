@@ -161,3 +161,20 @@ def test_a_run_folder_moved_elsewhere_resumes_with_its_logs_in_the_new_place(tmp
               overrides={"learning_starts": 32, "batch_size": 2})
     assert not first.exists()  # nothing was written into the old folder
     assert [step // 32 for step in steps_of(moved / "curve.csv")] == [1, 2, 3]
+
+
+@pytest.mark.slow
+def test_tune_study_continues_in_parallel_and_prints_the_best_preset(tmp_path):
+    pytest.importorskip("optuna")
+    command = [sys.executable, str(BENCHMARKS / "tune.py"), "--env", "CircleSquare-v0", "--steps", "300",
+               "--startup-trials", "1", "--eval-every", "150", "--eval-episodes", "4", "--out", str(tmp_path),
+               "--override", "learning_starts=100", "batch_size=2"]
+    environment = {**os.environ, "OMP_NUM_THREADS": "1"}
+    first = subprocess.run([*command, "--trials", "2"], capture_output=True, text=True, timeout=600, env=environment)
+    assert first.returncode == 0, first.stderr
+    assert ": 2 trials" in first.stdout and "AppleCrossQ('CircleSquare-v0', actor_learning_rate=" in first.stdout
+    second = subprocess.run([*command, "--trials", "2", "--jobs", "2"], capture_output=True, text=True, timeout=600,
+                            env=environment)
+    assert second.returncode == 0, second.stderr
+    assert ": 4 trials" in second.stdout  # the same study, continued by two processes
+    assert (tmp_path / "study.db").exists() and (tmp_path / "study.png").stat().st_size > 0
