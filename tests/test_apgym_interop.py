@@ -5,16 +5,11 @@ import numpy as np
 import pytest
 
 
-@pytest.fixture(scope="module")
-def ap_gym_env():
-    saved_registry = dict(gym.registry)
+@pytest.fixture
+def ap_gym_env(restore_gym_registry):
     ap_gym = pytest.importorskip("ap_gym")
-    try:
-        yield ap_gym, gym.make("CircleSquare-v0").unwrapped
-    finally:
-        # ap_gym re-registers plain ids that the rest of the suite expects to be ours
-        gym.registry.clear()
-        gym.registry.update(saved_registry)
+    ap_gym.register_envs()  # another test may have restored the registry to before ap_gym's import
+    return ap_gym, gym.make("CircleSquare-v0").unwrapped
 
 
 def _layout(value):

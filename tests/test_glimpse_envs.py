@@ -3,7 +3,6 @@
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import CIFAR_RECORDS_PER_FILE, write_cifar10_binary
 
 from apple_envs.glimpse import CIFAR10Images, CircleSquareImages, CircleSquareVectorEnv, read_cifar10_binary
 from apple_envs.glimpse.scripted import CircleSquareScriptedAgent, evaluate_agent
@@ -94,7 +93,7 @@ def test_scripted_policy_beats_random_policy():
     assert results["gradient"]["final_accuracy"] > results["random"]["final_accuracy"] + 0.3
 
 
-def test_cifar10_binary_loader(cifar_dir, tmp_path):
+def test_cifar10_binary_loader(cifar_dir, tmp_path, write_cifar10_binary):
     images = np.zeros((2, 32, 32, 3), np.uint8)
     images[0, 1, 2] = (10, 20, 30)  # row 1, col 2 of the first image: red, green, blue
     images[1, 31, 0, 2] = 255
@@ -108,7 +107,8 @@ def test_cifar10_binary_loader(cifar_dir, tmp_path):
     assert raw[0] == 3 and raw[1 + 32 + 2] == 10 and raw[1 + 1024 + 32 + 2] == 20 and raw[1 + 2048 + 32 + 2] == 30
 
     train, test = CIFAR10Images(split="train"), CIFAR10Images(cifar_dir, split="test")  # $APPLE_DATA_DIR, explicit
-    assert len(train) == 5 * CIFAR_RECORDS_PER_FILE and len(test) == CIFAR_RECORDS_PER_FILE
+    records_per_file = (cifar_dir / "test_batch.bin").stat().st_size // 3073
+    assert records_per_file > 0 and len(train) == 5 * records_per_file and len(test) == records_per_file
     batch, labels = test.get_batch(np.arange(len(test)))
     expected, expected_labels = read_cifar10_binary(cifar_dir / "test_batch.bin")
     np.testing.assert_allclose(batch, expected / 255.0, atol=1e-7)
@@ -125,7 +125,7 @@ def test_cifar10_env_reads_the_split(cifar_dir):
     assert env.observation_space["glimpse"].shape == (5, 5, 3)
 
 
-def test_cifar10_bad_data_gives_clear_errors(tmp_path, monkeypatch):
+def test_cifar10_bad_data_gives_clear_errors(tmp_path, monkeypatch, write_cifar10_binary):
     monkeypatch.delenv("APPLE_DATA_DIR", raising=False)
     with pytest.raises(FileNotFoundError, match=r"APPLE_DATA_DIR.*data_batch_1.bin"):
         gym.make("CIFAR10-v0")

@@ -200,23 +200,16 @@ def test_logged_metrics(tmp_path):
         assert column in header, column
 
 
-def test_ap_gym_circle_square_trains():
-    import gymnasium as gym
-
-    saved = dict(gym.registry)  # before the import: importing ap_gym registers its ids over ours
+def test_ap_gym_circle_square_trains(restore_gym_registry):
     ap_gym = pytest.importorskip("ap_gym")
-    try:
-        ap_gym.register_envs()  # another test may have restored our registrations over ap_gym's
-        env = ap_gym.make_vec("CircleSquare-v0", num_envs=2)
-        assert type(env.unwrapped).__module__.startswith("ap_gym")
-        model = AppleCrossQ(env, **{key: value for key, value in SMALL.items() if key != "n_envs"})
-        model.learn(96)
-        assert model.n_critic_updates > 0
-        # ap_gym reports no metrics of its own; the adapter computes accuracy so that logging works the same
-        assert "accuracy" in model.episode_metrics[-1]
-    finally:
-        gym.registry.clear()
-        gym.registry.update(saved)
+    ap_gym.register_envs()  # another test may have restored the registry to before ap_gym's import
+    env = ap_gym.make_vec("CircleSquare-v0", num_envs=2)
+    assert type(env.unwrapped).__module__.startswith("ap_gym")
+    model = AppleCrossQ(env, **{key: value for key, value in SMALL.items() if key != "n_envs"})
+    model.learn(96)
+    assert model.n_critic_updates > 0
+    # ap_gym reports no metrics of its own; the adapter computes accuracy so that logging works the same
+    assert "accuracy" in model.episode_metrics[-1]
 
 
 @pytest.mark.slow

@@ -355,8 +355,9 @@ def test_observations_are_in_range_and_the_sensor_moves_as_specified(action_mode
     moved = abs(observation["sensor_pos"][0, 0] - start[0, 0] / env.sensor_limit[0])
     assert abs(expected[0, 0]) == env.sensor_limit[0] or moved >= env.max_step_length - 1e-6
     np.testing.assert_allclose(reward + np.log(10), -penalty, atol=1e-6)  # plain cross-entropy of a blind guess
+    rng = np.random.default_rng(0)
     for _ in range(40):
-        random_action = np.random.default_rng(0).uniform(-1, 1, action["action"].shape).astype(np.float32)
+        random_action = rng.uniform(-1, 1, action["action"].shape).astype(np.float32)
         observation, *_ = env.step({**action, "action": random_action})
         assert env.single_observation_space["sensor_img"].dtype == np.uint8
         for key, space in env.single_observation_space.items():
