@@ -25,6 +25,11 @@ def log_softmax_numpy(logits: np.ndarray) -> np.ndarray:
     return shifted - np.log(np.sum(np.exp(shifted), axis=-1, keepdims=True))
 
 
+def softmax_numpy(logits: np.ndarray) -> np.ndarray:
+    """Softmax over the last axis, in float64 (the probabilities of :func:`log_softmax_numpy`)."""
+    return np.exp(log_softmax_numpy(logits))
+
+
 class LossFn(ABC):
     """A prediction loss ``loss(prediction, target)`` with a numpy and a torch implementation.
 

@@ -22,9 +22,9 @@ from apple_envs.wrappers import SparseLabelVectorWrapper
 NAMESPACE = "apple_envs"
 _CIRCLE_SQUARE = "apple_envs.glimpse.circle_square:CircleSquareVectorEnv"
 _CIFAR10 = "apple_envs.glimpse.glimpse_env:CIFAR10VectorEnv"
-_TACTILE_MNIST = "apple_envs.tactile.tactile_env:TactileMNISTVectorEnv"
-_TACTILE_VOLUME = "apple_envs.tactile.tactile_env:TactileMNISTVolumeVectorEnv"
-_TOOLBOX = "apple_envs.tactile.tactile_env:ToolboxVectorEnv"
+_TACTILE_MNIST = "apple_envs.tactile.tactile_mnist:TactileMNISTVectorEnv"
+_TACTILE_VOLUME = "apple_envs.tactile.tactile_mnist:TactileMNISTVolumeVectorEnv"
+_TOOLBOX = "apple_envs.tactile.toolbox:ToolboxVectorEnv"
 _MHSB = "apple_envs.tactile.mhsb:MHSBVectorEnv"
 
 # id -> (batched env class, constructor arguments)

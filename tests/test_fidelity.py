@@ -191,7 +191,7 @@ def test_row12_flax_initialisation():
 
 
 def test_row13_toolbox_target_includes_the_push_after_the_last_touch():
-    from apple_envs.tactile.tactile_env import ToolboxVectorEnv
+    from apple_envs.tactile.toolbox import ToolboxVectorEnv
 
     env = ToolboxVectorEnv(1)
     touched = []

@@ -17,13 +17,10 @@ import trimesh
 
 from apple_envs.tactile import objects as obj
 from apple_envs.tactile.mhsb import GRID_SIZE, MHSBVectorEnv, generate_mhsb_table, load_ham_objects
+from apple_envs.tactile.objects import wrench_mesh
 from apple_envs.tactile.sensor import GEL_INDENTATION, GelSightMini, PressureArray, crop_height_map
-from apple_envs.tactile.tactile_env import (
-    TactileMNISTVectorEnv,
-    TactileMNISTVolumeVectorEnv,
-    ToolboxVectorEnv,
-    wrench_mesh,
-)
+from apple_envs.tactile.tactile_mnist import TactileMNISTVectorEnv, TactileMNISTVolumeVectorEnv
+from apple_envs.tactile.toolbox import ToolboxVectorEnv
 
 TACTILE_IDS = ["TactileMNIST-v0", "TactileMNIST-test-v0", "TactileMNISTVolume-v0", "Toolbox-v0", "MHSB-v0"]
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from apple_envs.core import ActivePerceptionVectorEnv, empty_prediction_space
 from apple_envs.glimpse.datasets import CIFAR10Images, ImageClassificationDataset
-from apple_envs.losses import CrossEntropyLoss, ZeroLoss
+from apple_envs.losses import CrossEntropyLoss, ZeroLoss, softmax_numpy
 from apple_envs.rendering import draw_sensor_trail
 
 ACTION_PENALTY = 1e-3
@@ -180,9 +180,7 @@ class GlimpseClassificationVectorEnv(ActivePerceptionVectorEnv):
     def _record_prediction(self, prediction: Any, active: np.ndarray) -> None:
         if not self.with_prediction:
             return
-        logits = np.asarray(prediction, dtype=np.float64)
-        probabilities = np.exp(logits - logits.max(axis=-1, keepdims=True))
-        probabilities /= probabilities.sum(axis=-1, keepdims=True)
+        probabilities = softmax_numpy(prediction)
         env_ids = np.flatnonzero(active)
         self._last_prediction[env_ids] = probabilities[env_ids]
         self._trail_quality[env_ids, self.time_steps[env_ids]] = probabilities[env_ids, self.labels[env_ids]]

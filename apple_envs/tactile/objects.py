@@ -474,3 +474,24 @@ def load_mesh_folder(folder: str | os.PathLike, units: float = 1e-3) -> tuple[li
             f"{folder} holds no meshes; expected {folder}/<class>/<name>.stl (or {', '.join(MESH_SUFFIXES)})."
         )
     return meshes, np.array(labels, dtype=np.int64), class_names
+
+
+WRENCH_LENGTH = 0.24
+
+
+def wrench_mesh(length: float = WRENCH_LENGTH, thickness: float = 0.006) -> trimesh.Trimesh:
+    """A flat open-end/ring wrench ``length`` long: a handle, an open jaw towards +x and a ring towards -x.
+
+    The heads are placed so that the footprint's bounding box, whose centre is the object frame's origin (and so the
+    pose that Toolbox asks for), is centred on the handle; the jaw's opening and the ring's hole tell the ends apart.
+    """
+    head_radius = 0.085 * length
+    opening_half_width = 0.4 * head_radius
+    jaw_tip = head_radius * np.sqrt(1.0 - (opening_half_width / head_radius) ** 2)  # how far the jaw's tips reach
+    jaw_center, ring_center = length / 2 - jaw_tip, -(length / 2 - head_radius)
+    handle = shapely.box(ring_center, -0.03 * length, jaw_center, 0.03 * length)
+    ring_disc = shapely.Point(ring_center, 0)
+    ring = ring_disc.buffer(head_radius).difference(ring_disc.buffer(0.45 * head_radius))
+    opening = shapely.box(jaw_center - 0.2 * head_radius, -opening_half_width, length, opening_half_width)
+    jaw = shapely.Point(jaw_center, 0).buffer(head_radius).difference(opening)
+    return extrude(shapely.unary_union([handle, ring, jaw]), thickness)
