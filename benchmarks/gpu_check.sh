@@ -49,7 +49,7 @@ import time
 
 import apple_envs  # noqa: F401
 from sb3_apple import AppleCrossQ
-from sb3_apple.common.algorithm import summarize_episode_metrics
+from sb3_apple.common.metrics import summarize_episode_metrics
 
 device, steps = sys.argv[1], int(sys.argv[2])
 model = AppleCrossQ("TactileMNIST-v0", device=device, seed=0, schedule_horizon=5_000_000,

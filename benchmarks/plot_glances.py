@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_apple.common.callbacks import evaluate_active_perception, evaluation_env_id
+from sb3_apple.common.evaluation import evaluate_active_perception, evaluation_env_id
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 from sb3_apple.experiments import METHODS, HelpFormatter, PaperCurves, default_paper_curves
 

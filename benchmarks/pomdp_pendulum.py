@@ -24,7 +24,7 @@ from stable_baselines3.common.monitor import Monitor
 
 from apple_envs import ActivePerceptionWrapper
 from sb3_apple import AppleSAC
-from sb3_apple.common.callbacks import evaluate_active_perception
+from sb3_apple.common.evaluation import evaluate_active_perception
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 from sb3_apple.experiments import HelpFormatter
 

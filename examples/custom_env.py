@@ -17,7 +17,7 @@ import numpy as np
 
 from apple_envs import ActivePerceptionVectorEnv, MSELoss
 from sb3_apple import AppleCrossQ
-from sb3_apple.common.callbacks import evaluate_active_perception
+from sb3_apple.common.evaluation import evaluate_active_perception
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 from sb3_apple.experiments import HelpFormatter
 

@@ -10,7 +10,7 @@ the first part of the paper's curve (at 75K steps the paper's CrossQ reaches a f
 import argparse
 
 from sb3_apple import AppleCrossQ
-from sb3_apple.common.callbacks import evaluate_active_perception
+from sb3_apple.common.evaluation import evaluate_active_perception
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 from sb3_apple.experiments import HelpFormatter
 

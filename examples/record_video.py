@@ -19,7 +19,7 @@ import imageio.v2 as imageio
 import numpy as np
 
 import apple_envs  # noqa: F401  (registers the ids)
-from sb3_apple.common.callbacks import evaluation_env_id
+from sb3_apple.common.evaluation import evaluation_env_id
 from sb3_apple.experiments import METHODS, HelpFormatter
 
 

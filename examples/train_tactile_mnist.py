@@ -11,12 +11,8 @@ steps per second with the ViT, so use a GPU for full runs.
 import argparse
 from pathlib import Path
 
-from sb3_apple.common.callbacks import (
-    AppleEvalCallback,
-    AtomicCheckpointCallback,
-    evaluate_active_perception,
-    load_checkpoint,
-)
+from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback, load_checkpoint
+from sb3_apple.common.evaluation import evaluate_active_perception
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 from sb3_apple.experiments import METHODS, HelpFormatter
 

@@ -24,8 +24,8 @@ import numpy as np
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from apple_envs.registration import sparse_id
-from sb3_apple.common.algorithm import summarize_episode_metrics
 from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback, load_checkpoint
+from sb3_apple.common.metrics import summarize_episode_metrics
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 from sb3_apple.crossq import AppleCrossQ
 from sb3_apple.grid import AppleGrid

@@ -12,12 +12,13 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 import apple_envs  # noqa: F401
 from sb3_apple import HAM, AppleCrossQ, AppleGrid, ApplePPO, AppleRND, AppleSAC
-from sb3_apple.common.algorithm import masked_mean
-from sb3_apple.common.callbacks import AppleEvalCallback, evaluate_active_perception
+from sb3_apple.common.callbacks import AppleEvalCallback
+from sb3_apple.common.evaluation import evaluate_active_perception
 from sb3_apple.common.policies import bound_log_std
 from sb3_apple.common.presets import get_preset
 from sb3_apple.common.schedules import cumulative_updates, learning_rate_factor
 from sb3_apple.common.torch_layers import ViTEncoder, flax_initialize
+from sb3_apple.common.utils import masked_mean
 
 SMALL = dict(learning_starts=64, batch_size=4, n_envs=2, seed=0)
 

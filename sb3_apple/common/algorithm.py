@@ -7,12 +7,9 @@ included, is here once.
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import pickle
 import time
-import zipfile
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -20,30 +17,27 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
 from stable_baselines3.common.save_util import load_from_pkl
 
 from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
 from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
 from sb3_apple.common.history import EpisodeHistory, batch_observation
+from sb3_apple.common.metrics import (
+    EPISODE_STATS_WINDOW,
+    no_running_episodes,
+    purge_tensorboard_from,
+    record_episode_metrics,
+    summarize_episode_metrics,
+)
 from sb3_apple.common.presets import DEFAULT_N_ENVS, ApplePreset, get_preset
 from sb3_apple.common.progress import ProgressCallback
-from sb3_apple.common.safe_load import decode_pickled_fields
+from sb3_apple.common.save_util import load_checked, restore_rng_states, rng_states, save_atomically
 from sb3_apple.common.schedules import UpdateAccumulator, cumulative_updates, learning_rate_factor, linear_ramp
 from sb3_apple.common.torch_layers import uses_vision_encoder
+from sb3_apple.common.utils import apply_torch_threads, episode_seed, flat, masked_mean
 from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env, sb3_wrap_env
 
-EPISODE_STATS_WINDOW = 100
 PURE_RL_PREDICTION_SCALE = 10.0  # our choice: logits in [-10, 10] span probabilities from 2e-9 to 1 - 2e-9
-
-
-def masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    return (values * mask).sum() / mask.sum().clamp_min(1.0)
-
-
-def flat(x: torch.Tensor) -> torch.Tensor:
-    """``(B, L, D)`` -> ``(B * L, D)``."""
-    return x.reshape(-1, x.shape[-1])
 
 
 def observation_has_vision(observation_space: gym.spaces.Dict) -> bool:
@@ -665,120 +659,3 @@ class AppleAlgorithm:
         self.replay_buffer = buffer
 
 
-def rng_states(device: torch.device) -> dict[str, Any]:
-    """The states of the global random generators that training draws from (torch, numpy, CUDA on ``device``)."""
-    states = {"torch": torch.get_rng_state().numpy(), "numpy": np.random.get_state()}
-    if device.type == "cuda":
-        states["cuda"] = torch.cuda.get_rng_state(device).numpy()
-    return states
-
-
-def restore_rng_states(states: dict[str, Any] | None, device: torch.device) -> None:
-    """Set the generators to states from :func:`rng_states` (files without them leave the generators alone)."""
-    if not states:
-        return
-    torch.set_rng_state(torch.from_numpy(states["torch"]))
-    np.random.set_state(states["numpy"])
-    if "cuda" in states and device.type == "cuda":
-        torch.cuda.set_rng_state(torch.from_numpy(states["cuda"]), device)
-
-
-def purge_tensorboard_from(logger: Logger, step: int) -> None:
-    """Make TensorBoard hide what a run logged at ``step`` and after in its earlier life: a resumed run goes on in the
-    same log folder, and the steps that a killed process logged after its last checkpoint are logged again. This is
-    TensorBoard's own mechanism (``SummaryWriter(purge_step=...)``); other outputs (CSV) are the callbacks' to cut."""
-    for output in logger.output_formats:
-        if isinstance(output, TensorBoardOutputFormat) and step > 0:
-            from torch.utils.tensorboard import SummaryWriter  # present whenever SB3 made a TensorBoard output
-
-            log_dir = output.writer.log_dir
-            output.writer.close()
-            output.writer = SummaryWriter(log_dir=log_dir, purge_step=step)
-
-
-def episode_seed(seed: int, step: int) -> int:
-    """The env seed of episodes that (re)start at env step ``step`` of a run seeded with ``seed``."""
-    return int(np.random.SeedSequence([seed, step]).generate_state(1)[0])
-
-
-def apply_torch_threads(threads: int | None, device: torch.device) -> None:
-    """``torch.set_num_threads(threads)`` when learning on the CPU (see ``torch_threads``)."""
-    if threads is not None and device.type == "cpu" and torch.get_num_threads() != threads:
-        torch.set_num_threads(threads)
-
-
-def load_checked(cls: type, load: Any, path: str | os.PathLike, trusted: bool = False, **kwargs: Any) -> Any:
-    """``load(path, **kwargs)`` after checking that ``path`` is a model file that ``cls`` wrote; every failure of a
-    damaged or foreign file becomes one ``ValueError`` that names the file and what is wrong with it.
-
-    Unless ``trusted``, no code from the file runs: its pickled fields are decoded by the allowlist unpickler of
-    :mod:`sb3_apple.common.safe_load` and handed to ``load`` as ``custom_objects`` (the policy class is ``cls``'s own),
-    so that SB3 unpickles nothing. ``trusted=True`` is SB3's own loading, for files you wrote yourself whose fields
-    hold objects the allowlist refuses (a custom schedule function, say)."""
-    path = Path(path)
-    if path.suffix != ".zip" and not path.exists():
-        path = path.with_name(path.name + ".zip")
-    if not path.exists():
-        raise FileNotFoundError(f"{path} does not exist.")
-    try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:
-        raise ValueError(f"{path} is not a model file written by save() ({type(error).__name__}: {error}).") from error
-    saved_by = data.get("_saved_by") if isinstance(data, dict) else None
-    if saved_by is not None and saved_by != cls.__name__:
-        raise ValueError(f"{path} holds an {saved_by} model: load it with {saved_by}.load, not {cls.__name__}.load.")
-    if not trusted:
-        replacements = {"policy_class": cls.apple_policy_class, **(kwargs.get("custom_objects") or {})}
-        kwargs["custom_objects"] = {**decode_pickled_fields(path, data, skip=set(replacements)), **replacements}
-    try:
-        return load(path, **kwargs)
-    except (KeyError, ValueError, RuntimeError, EOFError, AttributeError, TypeError, zipfile.BadZipFile,
-            pickle.UnpicklingError) as error:
-        raise ValueError(
-            f"{path} could not be loaded as {cls.__name__} ({type(error).__name__}: {error}); the file is damaged or "
-            "was written by an incompatible version."
-        ) from error
-
-
-def save_atomically(save: Any, path: str | os.PathLike, **kwargs: Any) -> None:
-    """Call an SB3 ``save`` on a temporary file and move it into place, so that ``path`` is complete or untouched."""
-    final = Path(path)
-    if final.suffix != ".zip":
-        final = final.with_name(final.name + ".zip")
-    temporary = final.with_name(final.name + ".tmp")
-    save(temporary, **kwargs)
-    os.replace(temporary, final)
-
-
-def record_episode_metrics(
-    running: list[list[dict[str, float]]], finished: deque, infos: list[dict[str, Any]], dones: np.ndarray
-) -> None:
-    """Append each sub-env's step metrics to its running episode, and move the episodes that ended to ``finished``."""
-    for env_index, info in enumerate(infos):
-        running[env_index].append(info["metrics"])
-    for env_index in np.flatnonzero(dones):
-        steps = running[env_index]
-        if steps and steps[0]:
-            finished.append({name: np.array([s[name] for s in steps]) for name in steps[0]})
-        running[env_index] = []
-
-
-def no_running_episodes(running: list[list[dict[str, float]]]) -> bool:
-    """Whether the running episodes of :func:`record_episode_metrics` are all empty."""
-    return all(not steps for steps in running)
-
-
-def summarize_episode_metrics(episodes: list[dict[str, np.ndarray]]) -> dict[str, float]:
-    """Per metric: its mean at the final step (``<name>_final``), over all steps (``<name>_avg``) and per glance."""
-    if not episodes:
-        return {}
-    summary: dict[str, float] = {}
-    for name in episodes[0]:
-        values = [episode[name] for episode in episodes]
-        summary[f"{name}_final"] = float(np.mean([v[-1] for v in values]))
-        summary[f"{name}_avg"] = float(np.mean([v.mean() for v in values]))
-        length = min(len(v) for v in values)
-        for step in range(length):
-            summary[f"{name}_glance_{step:02d}"] = float(np.mean([v[step] for v in values]))
-    return summary

@@ -221,3 +221,73 @@ class ApplePolicy(BasePolicy):
         # A single observation is an episode of one step; the algorithms' predict() carries the history.
         sequences = {key: value[:, None] for key, value in observation.items()}
         return self.forward(sequences, deterministic)
+
+
+class ActorValuePolicy(BasePolicy):
+    """Backbone ``o_0..o_t -> h_t`` with a tanh-Gaussian actor, a value head (a baseline) and a linear prediction head,
+    all trained by one optimizer.
+
+    :param observation_space: The backbone's Dict observation space (with ``previous_action`` when the algorithm
+        observes its actions).
+    :param action_space: The policy's action space, a Box in [-1, 1].
+    :param lr_schedule: SB3's learning-rate schedule (its value at the start sets the optimizer's rate).
+    :param prediction_dim: Number of prediction outputs (0 without a prediction).
+    :param backbone_kwargs: Arguments of :class:`~sb3_apple.common.torch_layers.Backbone`.
+    :param optimizer_class: The optimizer.
+    :param optimizer_kwargs: Its arguments besides the learning rate.
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.spaces.Dict,
+        action_space: gym.spaces.Box,
+        lr_schedule: Schedule,
+        prediction_dim: int,
+        backbone_kwargs: dict[str, Any] | None = None,
+        optimizer_class: type[torch.optim.Optimizer] = torch.optim.AdamW,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ):
+        super().__init__(observation_space, action_space, optimizer_class=optimizer_class,
+                         optimizer_kwargs=optimizer_kwargs or {}, squash_output=True)
+        self.prediction_dim = prediction_dim
+        self.backbone_kwargs = backbone_kwargs or {}
+        action_dim = int(np.prod(action_space.shape))
+        self.backbone = Backbone(observation_space, **self.backbone_kwargs)
+        state_dim = self.backbone.output_dim
+        self.actor_head = nn.Linear(state_dim, 2 * action_dim)
+        self.value_head = nn.Linear(state_dim, 1)
+        self.prediction_head = nn.Linear(state_dim, prediction_dim)
+        self.action_dist = SquashedDiagGaussianDistribution(action_dim)
+        self.optimizer = optimizer_class(self.parameters(), lr=lr_schedule(1.0), **self.optimizer_kwargs)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(prediction_dim=self.prediction_dim, backbone_kwargs=self.backbone_kwargs,
+                    optimizer_class=self.optimizer_class, optimizer_kwargs=self.optimizer_kwargs)
+        return data
+
+    def _distribution(self, states: torch.Tensor) -> SquashedDiagGaussianDistribution:
+        mean, log_std = self.actor_head(states.reshape(-1, states.shape[-1])).chunk(2, dim=-1)
+        return self.action_dist.proba_distribution(mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX))
+
+    def sample_action(self, states: torch.Tensor, deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Actions in [-1, 1] and their log-probabilities for states ``(..., D)``."""
+        distribution = self._distribution(states)
+        actions = distribution.mode() if deterministic else distribution.sample()
+        log_prob = distribution.log_prob(actions)
+        return actions.reshape(*states.shape[:-1], -1), log_prob.reshape(states.shape[:-1])
+
+    def log_prob(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``log pi(a_t | h_t)`` of stored actions ``(..., A)`` at states ``(..., D)``."""
+        distribution = self._distribution(states)
+        return distribution.log_prob(actions.reshape(-1, actions.shape[-1])).reshape(states.shape[:-1])
+
+    def values(self, states: torch.Tensor) -> torch.Tensor:
+        return self.value_head(states)[..., 0]
+
+    def forward(self, observations: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
+        """Actions for the last step of observation sequences ``(B, T, ...)``."""
+        return self.sample_action(self.backbone(observations)[:, -1], deterministic)[0]
+
+    def _predict(self, observation: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
+        return self.forward({key: value[:, None] for key, value in observation.items()}, deterministic)

@@ -8,10 +8,10 @@ from typing import Any
 import torch
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
-from sb3_apple.common.algorithm import masked_mean
 from sb3_apple.common.on_policy import EpisodicOnPolicyAlgorithm, discounted_advantages
 from sb3_apple.common.presets import DEFAULT_N_ENVS
 from sb3_apple.common.schedules import ExponentialSchedule
+from sb3_apple.common.utils import masked_mean
 from sb3_apple.ham.policies import HAMPolicy
 
 REWARDS = ("loss", "binary")

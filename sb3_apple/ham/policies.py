@@ -5,7 +5,7 @@ from typing import Any
 
 import torch
 
-from sb3_apple.common.on_policy import ActorValuePolicy
+from sb3_apple.common.policies import ActorValuePolicy
 
 # HAM's network, as the authors' reproduction configures it: the glimpse network embeds each step's sensor reading
 # with the previous location through ReLU layers of 128, 256 and 256 units; the core is an LSTM of 256.

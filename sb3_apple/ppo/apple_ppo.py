@@ -9,9 +9,9 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.utils import FloatSchedule
 
-from sb3_apple.common.algorithm import masked_mean
-from sb3_apple.common.on_policy import EpisodicOnPolicyAlgorithm, discounted_advantages, masked_statistics
+from sb3_apple.common.on_policy import EpisodicOnPolicyAlgorithm, discounted_advantages
 from sb3_apple.common.presets import DEFAULT_N_ENVS
+from sb3_apple.common.utils import masked_mean, masked_statistics
 from sb3_apple.ppo.policies import ApplePPOPolicy
 
 

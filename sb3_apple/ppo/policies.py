@@ -2,7 +2,7 @@
 
 from typing import Any
 
-from sb3_apple.common.on_policy import ActorValuePolicy
+from sb3_apple.common.policies import ActorValuePolicy
 
 
 class ApplePPOPolicy(ActorValuePolicy):
