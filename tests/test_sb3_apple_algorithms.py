@@ -10,7 +10,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 import apple_envs  # noqa: F401
 from sb3_apple import AppleCrossQ, ApplePPO, AppleSAC
-from sb3_apple.common.algorithm import NonFiniteLossError
+from sb3_apple.common.base import NonFiniteLossError
 from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback
 from sb3_apple.common.evaluation import evaluate_active_perception, evaluation_env_id
 from sb3_apple.common.vec_env import make_active_perception_vec_env

@@ -19,23 +19,20 @@ import numpy as np
 import torch
 from stable_baselines3.common.save_util import load_from_pkl
 
+from sb3_apple.common.base import ActivePerceptionBase
 from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
 from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
 from sb3_apple.common.history import EpisodeHistory, batch_observation
 from sb3_apple.common.metrics import (
     EPISODE_STATS_WINDOW,
-    no_running_episodes,
-    purge_tensorboard_from,
     record_episode_metrics,
-    summarize_episode_metrics,
 )
 from sb3_apple.common.presets import DEFAULT_N_ENVS, ApplePreset, get_preset
 from sb3_apple.common.progress import ProgressCallback
-from sb3_apple.common.save_util import load_checked, restore_rng_states, rng_states, save_atomically
 from sb3_apple.common.schedules import UpdateAccumulator, cumulative_updates, learning_rate_factor, linear_ramp
 from sb3_apple.common.torch_layers import uses_vision_encoder
-from sb3_apple.common.utils import apply_torch_threads, episode_seed, flat, masked_mean
-from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env, sb3_wrap_env
+from sb3_apple.common.utils import episode_seed, flat, masked_mean
+from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env
 
 PURE_RL_PREDICTION_SCALE = 10.0  # our choice: logits in [-10, 10] span probabilities from 2e-9 to 1 - 2e-9
 
@@ -44,11 +41,7 @@ def observation_has_vision(observation_space: gym.spaces.Dict) -> bool:
     return any(uses_vision_encoder(space) for space in observation_space.spaces.values())
 
 
-class NonFiniteLossError(FloatingPointError):
-    """A loss became NaN or inf; training stops instead of corrupting the networks."""
-
-
-class AppleAlgorithm:
+class AppleAlgorithm(ActivePerceptionBase):
     __doc__ = "Mixin placed before SB3's ``SAC`` or sb3-contrib's ``CrossQ`` in the bases of an APPLE algorithm.\n" + (
         APPLE_PARAMETERS_DOC
     )
@@ -159,8 +152,6 @@ class AppleAlgorithm:
         self._rollout_state: EpisodeHistory | None = None
         self._train_stats: dict[str, list[torch.Tensor]] = {}
 
-    _wrap_env = staticmethod(sb3_wrap_env)
-
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
@@ -235,7 +226,6 @@ class AppleAlgorithm:
             self.schedule_horizon = int(total_timesteps) + (0 if reset_num_timesteps else self.num_timesteps)
         if self.replay_buffer is None:
             self.replay_buffer = self._make_replay_buffer()
-        apply_torch_threads(self.torch_threads, self.device)
         if progress_bar:  # ours: labelled, with an ETA from the UTD schedule, and plain lines when not on a terminal
             callback = [ProgressCallback(), *(callback if isinstance(callback, list) else [callback] if callback else [])]
         return super().learn(
@@ -265,18 +255,12 @@ class AppleAlgorithm:
             # A resumed run resets fresh envs as restart_episodes() does, so that it continues as the saved run did.
             self.env.seed(episode_seed(self.seed, self.num_timesteps))
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        if not reset_num_timesteps:
-            purge_tensorboard_from(self.logger, self.num_timesteps)
         if self._last_obs is not previous_observation or self._rollout_state is None:
             # SB3 reset the envs: the episodes that were running (e.g. in a checkpoint) are gone.
             self._rollout_state = None
             self._running_metrics = [[] for _ in range(self.n_envs)]
             self.replay_buffer.discard_running_episodes()
         return result
-
-    def between_episodes(self) -> bool:
-        """True when no sub-env is inside an episode: all ended at the last step, or none has begun."""
-        return no_running_episodes(self._running_metrics)
 
     def restart_episodes(self) -> None:
         """Reset the envs, seeded from the run's seed and step (:func:`episode_seed`), and drop the episodes that were
@@ -406,11 +390,6 @@ class AppleAlgorithm:
         unless a fixed-control baseline overrides this."""
         return policy_actions
 
-    def _unscale_inner(self, scaled: np.ndarray) -> np.ndarray:
-        """Actions in [-1, 1] -> the env's inner action bounds (SB3's convention for squashed policies)."""
-        low, high = self.action_space.low, self.action_space.high
-        return (low + 0.5 * (scaled + 1.0) * (high - low)).astype(np.float32)
-
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
     ) -> tuple[dict[str, np.ndarray], np.ndarray]:
@@ -452,8 +431,6 @@ class AppleAlgorithm:
         self._last_obs = new_obs
 
     def dump_logs(self) -> None:
-        for name, value in summarize_episode_metrics(list(self.episode_metrics)).items():
-            self.logger.record(f"rollout/{name}", value)
         self.logger.record("train/utd", self.current_utd())
         super().dump_logs()
 
@@ -490,7 +467,7 @@ class AppleAlgorithm:
         self._log_train_stats(num_updates, time.perf_counter() - start)
 
     def _update(self, batch: EpisodeBatch) -> None:
-        policy, layout, mask = self.policy, self.target_layout, batch.mask.float()
+        policy, mask = self.policy, batch.mask.float()
         alpha = self.log_ent_coef.exp().detach()
         if self.trains_critic:
             self._critic_step(batch, alpha)
@@ -505,9 +482,7 @@ class AppleAlgorithm:
             if self.pure_rl:  # the label reaches PURE-RL through the reward only
                 prediction_loss = torch.zeros((), device=self.device)
             else:
-                # The mean of w_t * loss_t over the episode's steps, as the authors' code takes it (not over sum w_t).
-                step_losses = layout.torch_loss(policy.prediction_head(states), batch.targets, batch.weights)
-                prediction_loss = masked_mean(step_losses, mask)
+                prediction_loss = self.prediction_loss(policy.prediction_head(states), batch)
                 self._record("prediction_loss", prediction_loss)
             if not self.trains_actor:  # fixed control: only the predictor (and the backbone) learn here
                 self._step(policy.actor_optimizer, prediction_loss)
@@ -526,7 +501,7 @@ class AppleAlgorithm:
 
     def _critic_step(self, batch: EpisodeBatch, alpha: torch.Tensor) -> None:
         """One critic update on ``batch`` (steps 1 to 3 of the update)."""
-        policy, layout, mask = self.policy, self.target_layout, batch.mask.float()
+        policy, mask = self.policy, batch.mask.float()
 
         # 1. One backbone pass over o_0..o_L: h[:, t] depends on o_0..o_t, so h[:, :-1] are the states h_t at which
         #    a_t was taken and h[:, 1:] the next states h_{t+1}.
@@ -537,10 +512,7 @@ class AppleAlgorithm:
             # 2. Recompute the reward with the current prediction head: the prediction from h_t (o_0..o_t) is scored
             #    against targets[:, t], the label of step t, by the env's own loss, weighted by w_t (weights[:, t]).
             # (PURE-RL scores the prediction stored in the action, so the reward is the one the env gave.)
-            prediction_loss_now = layout.torch_loss(
-                self._predictions(states, batch.actions), batch.targets, batch.weights
-            )
-            rewards = batch.base_rewards - prediction_loss_now
+            rewards = self.loss_augmented_rewards(self._predictions(states, batch.actions), batch)
             next_actions, next_log_prob = policy.sample_action(next_states)
 
         # 3. Critic target: r~_t + gamma (1 - done) (min_j Q_j(h_{t+1}, a') - alpha log pi(a'|h_{t+1})). Only the
@@ -573,21 +545,17 @@ class AppleAlgorithm:
         # Kept on the device: one host sync per train() call, not one per update. On the CPU a check costs nothing,
         # so a non-finite loss stops training before its gradient reaches the networks.
         if self.device.type == "cpu":
-            self._raise_if_not_finite(name, float(value.detach()))
+            self._checked(name, value)
         self._train_stats.setdefault(name, []).append(value.detach())
 
-    def _raise_if_not_finite(self, name: str, value: float) -> None:
-        if not np.isfinite(value):
-            raise NonFiniteLossError(
-                f"train/{name} became {value} at env step {self.num_timesteps} (critic update "
-                f"{self.n_critic_updates}); lower the learning rates or check the env's rewards."
-            )
+    def _training_position(self) -> str:
+        return f" (critic update {self.n_critic_updates})"
 
     def _log_train_stats(self, num_updates: int, seconds: float) -> None:
         stats = {name: torch.stack(values).mean().item() for name, values in self._train_stats.items()}
         self._train_stats = {}
         for name, value in stats.items():
-            self._raise_if_not_finite(name, value)
+            self._checked(name, value)
             self.logger.record(f"train/{name}", value)
         self._n_updates += num_updates
         self.update_seconds += seconds
@@ -597,25 +565,8 @@ class AppleAlgorithm:
         self.logger.record("time/updates_per_s", num_updates / max(seconds, 1e-9))
 
     # -------------------------------------------------------------------------------------------- saving/loading
-    def save(self, path: str | os.PathLike, exclude: Any = None, include: Any = None) -> None:
-        """Save atomically: a complete file appears under ``path`` or nothing changes. The file carries the random
-        generators' states (torch, numpy), which :meth:`load` restores, so that a resumed run draws what the saved
-        one would have drawn next."""
-        self._saved_by = type(self).__name__
-        self._rng_states = rng_states(self.device)
-        save_atomically(super().save, path, exclude=exclude, include=include)
-
-    @classmethod
-    def load(cls, path: str | os.PathLike, env: Any = None, trusted: bool = False, **kwargs: Any) -> AppleAlgorithm:
-        """SB3's ``load`` without running code from the file (see :func:`load_checked`; ``trusted=True`` is SB3's own
-        unpickling), with one clear ``ValueError`` naming the file for a damaged file or one of another class, and the
-        random generators' states of the saved run restored (SB3's load reseeds them with the run's seed)."""
-        model = load_checked(cls, super().load, path, trusted=trusted, env=env, **kwargs)
-        restore_rng_states(getattr(model, "_rng_states", None), model.device)
-        return model
-
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "actor", "critic", "_rollout_state", "_train_stats", "_running_metrics"]
+        return [*super()._excluded_save_params(), "actor", "critic", "_rollout_state", "_train_stats"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.actor_optimizer", "policy.critic_optimizer", "ent_coef_optimizer"], ["log_ent_coef"]

@@ -9,7 +9,6 @@ paper's tasks all end together, so nothing is thrown away).
 
 from __future__ import annotations
 
-import os
 from collections import deque
 from typing import Any
 
@@ -19,19 +18,15 @@ import torch
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_apple.common.algorithm import NonFiniteLossError
+from sb3_apple.common.base import ActivePerceptionBase
 from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
 from sb3_apple.common.history import EpisodeHistory, batch_observation
 from sb3_apple.common.metrics import (
     EPISODE_STATS_WINDOW,
-    no_running_episodes,
-    purge_tensorboard_from,
     record_episode_metrics,
-    summarize_episode_metrics,
 )
-from sb3_apple.common.save_util import load_checked, restore_rng_states, rng_states, save_atomically
-from sb3_apple.common.utils import apply_torch_threads, episode_seed
-from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env, sb3_wrap_env
+from sb3_apple.common.utils import episode_seed
+from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env
 
 PREVIOUS_ACTION_KEY = "previous_action"
 
@@ -67,7 +62,7 @@ def discounted_advantages(
     return advantages, (advantages + values[:, :-1]) * mask
 
 
-class EpisodicOnPolicyAlgorithm:
+class EpisodicOnPolicyAlgorithm(ActivePerceptionBase):
     """Mixin placed before SB3's ``PPO`` or ``OnPolicyAlgorithm``: whole-episode rollouts into an episode buffer,
     ``predict`` with the episode history, episode metrics in the logs, atomic saves.
 
@@ -78,27 +73,13 @@ class EpisodicOnPolicyAlgorithm:
     (see their ``torch_threads``); set it on a model to change it, or to ``None`` to leave torch's setting alone.
     """
 
-    apple_policy_class: type
     observe_actions: bool = False
     count_reset_steps: bool = True
-    torch_threads: int | None = 1
-
-    def learn(self, *args: Any, **kwargs: Any) -> Any:
-        apply_torch_threads(self.torch_threads, self.device)
-        return super().learn(*args, **kwargs)
-
-    def _setup_learn(self, total_timesteps: int, callback: Any = None, reset_num_timesteps: bool = True,
-                     tb_log_name: str = "run", progress_bar: bool = False) -> Any:
-        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        if not reset_num_timesteps:
-            purge_tensorboard_from(self.logger, self.num_timesteps)
-        return result
 
     @staticmethod
     def _adapt_env(env: Any, n_envs: int, env_kwargs: dict[str, Any] | None) -> ActivePerceptionVecEnv | None:
         return None if env is None else make_active_perception_vec_env(env, n_envs, env_kwargs)
 
-    _wrap_env = staticmethod(sb3_wrap_env)
 
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
@@ -139,10 +120,6 @@ class EpisodicOnPolicyAlgorithm:
         shape = (len(steps), *self.target_layout.prediction_shape)
         return actions.cpu().numpy(), predictions.cpu().numpy().reshape(shape)
 
-    def _unscale_inner(self, scaled: np.ndarray) -> np.ndarray:
-        low, high = self.action_space.low, self.action_space.high
-        return (low + 0.5 * (scaled + 1.0) * (high - low)).astype(np.float32)
-
     def predict(
         self,
         observation: dict[str, np.ndarray],
@@ -170,10 +147,6 @@ class EpisodicOnPolicyAlgorithm:
         if single:
             full_action = {key: value[0] for key, value in full_action.items()}
         return full_action, (history, actions)
-
-    def between_episodes(self) -> bool:
-        """True when no sub-env is inside an episode, as between rollouts (whole episodes)."""
-        return no_running_episodes(self._running_metrics)
 
     def restart_episodes(self) -> None:
         """Reset the envs, seeded from the run's seed and step (:func:`episode_seed`): every rollout starts this way
@@ -229,55 +202,8 @@ class EpisodicOnPolicyAlgorithm:
         """Every episode of the last rollout."""
         return self.rollout_buffer.episodes(self.rollout_buffer.finished_slots())
 
-    def prediction_loss(self, predictions: torch.Tensor, batch: EpisodeBatch) -> torch.Tensor:
-        """The supervised loss of predictions ``(B, L, P)``: the env's loss weighted by ``w_t``, averaged over the
-        weighted steps."""
-        mask = batch.mask.float()
-        step_losses = self.target_layout.torch_loss(predictions, batch.targets, batch.weights)
-        return (step_losses * mask).sum() / (mask * batch.weights).sum().clamp_min(1.0)
-
-    def loss_augmented_rewards(self, predictions: torch.Tensor, batch: EpisodeBatch) -> torch.Tensor:
-        """APPLE's reward ``r_t - w_t * loss(prediction(h_t), label_t)`` for predictions ``(B, L, P)``."""
-        return batch.base_rewards - self.target_layout.torch_loss(predictions, batch.targets, batch.weights)
-
-    def _check_finite(self, name: str, value: torch.Tensor) -> float:
-        number = float(value.detach())
-        if not np.isfinite(number):
-            raise NonFiniteLossError(
-                f"train/{name} became {number} at env step {self.num_timesteps}; lower the learning rate or check the "
-                "env's rewards."
-            )
-        return number
-
     def _update_current_progress_remaining(self, num_timesteps: int, total_timesteps: int) -> None:
         # The schedules run over schedule_horizon when it is set (as the off-policy APPLE algorithms' do), so that a
         # shorter run follows the first part of the full run's schedules.
         horizon = getattr(self, "schedule_horizon", None) or total_timesteps
         self._current_progress_remaining = max(0.0, 1.0 - float(num_timesteps) / float(horizon))
-
-    def dump_logs(self, iteration: int = 0) -> None:
-        for name, value in summarize_episode_metrics(list(self.episode_metrics)).items():
-            self.logger.record(f"rollout/{name}", value)
-        super().dump_logs(iteration)
-
-    # -------------------------------------------------------------------------------------------- saving/loading
-    def save(self, path: str | os.PathLike, exclude: Any = None, include: Any = None) -> None:
-        """Save atomically: a complete file appears under ``path`` or nothing changes. The file carries the random
-        generators' states, which :meth:`load` restores (as the off-policy algorithms do)."""
-        self._saved_by = type(self).__name__
-        self._rng_states = rng_states(self.device)
-        save_atomically(super().save, path, exclude=exclude, include=include)
-
-    @classmethod
-    def load(cls, path: str | os.PathLike, env: Any = None, trusted: bool = False, **kwargs: Any) -> Any:
-        """SB3's ``load`` without running code from the file (see :func:`load_checked`; ``trusted=True`` is SB3's own
-        unpickling), with one clear ``ValueError`` naming the file for a damaged file or one of another class, and the
-        random generators' states of the saved run restored."""
-        model = load_checked(cls, super().load, path, trusted=trusted, env=env, **kwargs)
-        restore_rng_states(getattr(model, "_rng_states", None), model.device)
-        return model
-
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_running_metrics"]
-
-

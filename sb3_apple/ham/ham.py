@@ -145,7 +145,7 @@ class HAM(EpisodicOnPolicyAlgorithm, OnPolicyAlgorithm):
         loss = self.beta * policy_loss + prediction_loss + self.value_coef * baseline_loss
         for name, value in (("policy_loss", policy_loss), ("baseline_loss", baseline_loss),
                             ("prediction_loss", prediction_loss), ("loss", loss)):
-            self.logger.record(f"train/{name}", self._check_finite(name, value))
+            self.logger.record(f"train/{name}", self._checked(name, value))
         policy.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         policy.optimizer.step()

@@ -196,7 +196,7 @@ class ApplePPO(EpisodicOnPolicyAlgorithm, PPO):
                 for name, value in (("policy_gradient_loss", policy_loss), ("value_loss", value_loss),
                                     ("entropy_loss", entropy_loss), ("prediction_loss", prediction_loss),
                                     ("approx_kl", approx_kl), ("clip_fraction", clip_fraction), ("loss", loss)):
-                    stats.setdefault(name, []).append(self._check_finite(name, value))
+                    stats.setdefault(name, []).append(self._checked(name, value))
                 if self.target_kl is not None and approx_kl > 1.5 * self.target_kl:
                     continue_training = False
                     break

@@ -1,0 +1,107 @@
+"""What every algorithm of the package shares, off- and on-policy: one place for saving and loading, the episode
+metrics in the logs, resuming, and the checks that stop a diverging run."""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+import torch
+
+from sb3_apple.common.buffers import EpisodeBatch
+
+from sb3_apple.common.metrics import no_running_episodes, purge_tensorboard_from, summarize_episode_metrics
+from sb3_apple.common.save_util import load_checked, restore_rng_states, rng_states, save_atomically
+from sb3_apple.common.utils import apply_torch_threads, masked_mean
+from sb3_apple.common.vec_env import sb3_wrap_env
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A loss became NaN or inf; training stops instead of corrupting the networks."""
+
+
+class ActivePerceptionBase:
+    """Mixin placed before the SB3 algorithm class (through :class:`~sb3_apple.common.algorithm.AppleAlgorithm` or
+    :class:`~sb3_apple.common.on_policy.EpisodicOnPolicyAlgorithm`).
+
+    Subclasses keep ``episode_metrics`` (a window of finished episodes' per-step metrics) and ``_running_metrics``
+    (the running ones, per sub-env), and set ``torch_threads`` and ``apple_policy_class``.
+    """
+
+    apple_policy_class: type
+    torch_threads: int | None = 1
+
+    # Our adapter is already a VecEnv with episode statistics; SB3's Monitor and image transposition would break the
+    # dict actions and the channels-last images.
+    _wrap_env = staticmethod(sb3_wrap_env)
+
+    def _setup_learn(self, total_timesteps: int, callback: Any = None, reset_num_timesteps: bool = True,
+                     tb_log_name: str = "run", progress_bar: bool = False) -> Any:
+        apply_torch_threads(self.torch_threads, self.device)
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if not reset_num_timesteps:
+            purge_tensorboard_from(self.logger, self.num_timesteps)
+        return result
+
+    def between_episodes(self) -> bool:
+        """True when no sub-env is inside an episode: all ended at the last step, or none has begun."""
+        return no_running_episodes(self._running_metrics)
+
+    def dump_logs(self, *args: Any) -> None:
+        for name, value in summarize_episode_metrics(list(self.episode_metrics)).items():
+            self.logger.record(f"rollout/{name}", value)
+        super().dump_logs(*args)
+
+    def _checked(self, name: str, value: Any) -> float:
+        """``value`` (a number or a 0-d tensor) as a float; a NaN or inf stops training with
+        :class:`NonFiniteLossError`, before its gradient reaches the networks."""
+        number = float(value)
+        if not np.isfinite(number):
+            raise NonFiniteLossError(
+                f"train/{name} became {number} at env step {self.num_timesteps}{self._training_position()}; lower the "
+                "learning rates or check the env's rewards."
+            )
+        return number
+
+    def _training_position(self) -> str:
+        """Where in training a non-finite loss appeared, besides the env step (for the error message)."""
+        return ""
+
+    # ------------------------------------------------------------------------------------------ acting and losses
+    def _unscale_inner(self, scaled: np.ndarray) -> np.ndarray:
+        """Actions in [-1, 1] -> the env's inner action bounds (SB3's convention for squashed policies)."""
+        low, high = self.action_space.low, self.action_space.high
+        return (low + 0.5 * (scaled + 1.0) * (high - low)).astype(np.float32)
+
+    def prediction_loss(self, predictions: torch.Tensor, batch: EpisodeBatch) -> torch.Tensor:
+        """The supervised loss of predictions ``(B, L, P)``: the mean of ``w_t * loss_t`` over the episodes' steps, as
+        the authors' code takes it (not over the sum of ``w_t``; docs/fidelity.md, row 7)."""
+        step_losses = self.target_layout.torch_loss(predictions, batch.targets, batch.weights)
+        return masked_mean(step_losses, batch.mask.float())
+
+    def loss_augmented_rewards(self, predictions: torch.Tensor, batch: EpisodeBatch) -> torch.Tensor:
+        """APPLE's reward ``r_t - w_t * loss(prediction(h_t), label_t)`` for predictions ``(B, L, P)``, recomputed with
+        the current prediction head rather than stored."""
+        return batch.base_rewards - self.target_layout.torch_loss(predictions, batch.targets, batch.weights)
+
+    # -------------------------------------------------------------------------------------------- saving/loading
+    def save(self, path: str | os.PathLike, exclude: Any = None, include: Any = None) -> None:
+        """Save atomically: a complete file appears under ``path`` or nothing changes. The file carries the random
+        generators' states (torch, numpy), which :meth:`load` restores, so that a resumed run draws what the saved
+        one would have drawn next."""
+        self._saved_by = type(self).__name__
+        self._rng_states = rng_states(self.device)
+        save_atomically(super().save, path, exclude=exclude, include=include)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, env: Any = None, trusted: bool = False, **kwargs: Any) -> Any:
+        """SB3's ``load`` without running code from the file (see :func:`load_checked`; ``trusted=True`` is SB3's own
+        unpickling), with one clear ``ValueError`` naming the file for a damaged file or one of another class, and the
+        random generators' states of the saved run restored (SB3's load reseeds them with the run's seed)."""
+        model = load_checked(cls, super().load, path, trusted=trusted, env=env, **kwargs)
+        restore_rng_states(getattr(model, "_rng_states", None), model.device)
+        return model
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_running_metrics"]
