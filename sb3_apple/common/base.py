@@ -56,7 +56,7 @@ class ActivePerceptionBase:
     def _checked(self, name: str, value: Any) -> float:
         """``value`` (a number or a 0-d tensor) as a float; a NaN or inf stops training with
         :class:`NonFiniteLossError`, before its gradient reaches the networks."""
-        number = float(value)
+        number = float(value.detach()) if isinstance(value, torch.Tensor) else float(value)
         if not np.isfinite(number):
             raise NonFiniteLossError(
                 f"train/{name} became {number} at env step {self.num_timesteps}{self._training_position()}; lower the "
