@@ -17,6 +17,8 @@ import hashlib
 import math
 import os
 import struct
+import sys
+import time
 import zipfile
 import zlib
 from collections.abc import Callable
@@ -164,8 +166,14 @@ def cached_object_set(key: str, build: Callable[[], ObjectSet]) -> ObjectSet:
         except ValueError:
             pass  # a corrupt or foreign file: rebuild it rather than trust it
     if objects is None:
+        # Building takes seconds to minutes (thousands of meshes); say so, as it happens once per cache folder.
+        print(f"apple_envs: building the objects of {key.split('|', 1)[0]!r} into {path.parent} (once) ...",
+              file=sys.stderr, flush=True)
+        start = time.perf_counter()
         objects = build()
         _save_quietly(objects, path)
+        print(f"apple_envs: built {len(objects)} objects in {time.perf_counter() - start:.0f} s.", file=sys.stderr,
+              flush=True)
     _LOADED[path, key] = objects
     return objects
 
