@@ -54,7 +54,7 @@ setup(
         "taxim": ["taxim[jax-cpu]>=1.4.1"],  # sensor="taxim"
         "benchmarks": ["matplotlib>=3.9.2,<4"],
         "video": ["imageio>=2.35.1,<3", "imageio-ffmpeg>=0.5.1,<1"],
-        "sweep": ["ray>=2.60"],
+        "sweep": ["ray>=2.60,<3"],  # reproduce.py --backend ray
         "tune": ["optuna>=5.1,<6"],  # benchmarks/tune.py
         "apgym": ["ap-gym>=0.7", "aiohttp>=3.9"],
     },
