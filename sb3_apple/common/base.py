@@ -10,7 +10,6 @@ import numpy as np
 import torch
 
 from sb3_apple.common.buffers import EpisodeBatch
-
 from sb3_apple.common.metrics import no_running_episodes, purge_tensorboard_from, summarize_episode_metrics
 from sb3_apple.common.save_util import load_checked, restore_rng_states, rng_states, save_atomically
 from sb3_apple.common.utils import apply_torch_threads, masked_mean
