@@ -107,9 +107,9 @@ def test_ham_observes_its_previous_touch_and_trains_on_mhsb(tmp_path):
     action, first_state = loaded.predict(observation, None, deterministic=True)
     observation, *_ = env.step(action)
     action, state = loaded.predict(observation, first_state, deterministic=True)
-    history, _ = state
-    np.testing.assert_array_equal(history.observations[PREVIOUS_ACTION_KEY][0, 0], 0.0)
-    np.testing.assert_array_equal(history.observations[PREVIOUS_ACTION_KEY][0, 1], first_state[1][0])
+    observed = state.history.observations[PREVIOUS_ACTION_KEY]
+    np.testing.assert_array_equal(observed[0, 0], 0.0)
+    np.testing.assert_array_equal(observed[0, 1], first_state.previous_actions[0])
     assert env.action_space.contains(action)
 
 

@@ -22,7 +22,7 @@ from stable_baselines3.common.save_util import load_from_pkl
 from sb3_apple.common.base import ActivePerceptionBase
 from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
 from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
-from sb3_apple.common.history import EpisodeHistory, batch_observation
+from sb3_apple.common.history import ActingState, EpisodeHistory
 from sb3_apple.common.metrics import (
     EPISODE_STATS_WINDOW,
     record_episode_metrics,
@@ -149,7 +149,7 @@ class AppleAlgorithm(ActivePerceptionBase):
         self._pending_reset_steps = 0
         self.episode_metrics: deque[dict[str, np.ndarray]] = deque(maxlen=EPISODE_STATS_WINDOW)
         self._running_metrics: list[list[dict[str, float]]] = []
-        self._rollout_state: EpisodeHistory | None = None
+        self._rollout_state: ActingState | None = None
         self._train_stats: dict[str, list[torch.Tensor]] = {}
 
     def _setup_model(self) -> None:
@@ -343,39 +343,20 @@ class AppleAlgorithm(ActivePerceptionBase):
         self.logger.record("train/learning_rate_critic", self.preset.critic_learning_rate * factor)
 
     # ----------------------------------------------------------------------------------------- acting with history
-    def predict(
-        self,
-        observation: dict[str, np.ndarray],
-        state: EpisodeHistory | None = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-    ) -> tuple[dict[str, np.ndarray], EpisodeHistory]:
-        """The full action ``{"action", "prediction"}`` for the current observation, given the episode so far.
+    @property
+    def backbone_observation_space(self) -> gym.spaces.Dict:
+        """What the backbone sees of a step: the env's observation."""
+        return self.observation_space
 
-        :param observation: A single observation or a batch of them (leading dimension).
-        :param state: The episode history returned by the previous call (``None`` at the start).
-        :param episode_start: Which batch entries start a new episode (their history is dropped).
-        :return: The action and the new state, which carries the history.
-        """
-        observation, single = batch_observation(observation, self.observation_space)
-        num_envs = len(observation["time_step"])
-        state = EpisodeHistory(self.observation_space, self.max_episode_steps, num_envs) if state is None else state.copy()
-        if episode_start is not None:
-            state.start_episodes(episode_start)
-        steps = state.append(observation)
-        self.policy.set_training_mode(False)  # as SB3's predict: no dropout, normalization by running statistics
+    def _act(self, history: EpisodeHistory, steps: np.ndarray, deterministic: bool) -> tuple[np.ndarray, np.ndarray]:
         with torch.no_grad():
-            states = state.latest_states(self.policy.backbone, steps, self.device, self.incremental_acting)
+            states = history.latest_states(self.policy.backbone, steps, self.device, self.incremental_acting)
             actions, _ = self.policy.sample_action(states, deterministic)
             predictions = self._predictions(states, actions)
         actions = actions.cpu().numpy()[:, : self.inner_action_dim]
-        actions = self._control_actions(actions, state.observations, steps)
-        action = self._unscale_inner(actions)
-        prediction = predictions.cpu().numpy().reshape((num_envs, *self.target_layout.prediction_shape))
-        full_action = {"action": action, "prediction": prediction}
-        if single:
-            full_action = {key: value[0] for key, value in full_action.items()}
-        return full_action, state
+        prediction_shape = (len(steps), *self.target_layout.prediction_shape)
+        return self._control_actions(actions, history.observations, steps), predictions.cpu().numpy().reshape(
+            prediction_shape)
 
     def _predictions(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """The predictions made at ``states``: the prediction head's, or (PURE-RL) the tail of the actions."""

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from sb3_apple.common.buffers import EpisodeBatch
+from sb3_apple.common.history import ActingState, EpisodeHistory, batch_observation
 from sb3_apple.common.metrics import no_running_episodes, purge_tensorboard_from, summarize_episode_metrics
 from sb3_apple.common.save_util import load_checked, restore_rng_states, rng_states, save_atomically
 from sb3_apple.common.utils import apply_torch_threads, masked_mean
@@ -68,6 +69,49 @@ class ActivePerceptionBase:
         return ""
 
     # ------------------------------------------------------------------------------------------ acting and losses
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: ActingState | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[dict[str, np.ndarray], ActingState]:
+        """The full action ``{"action", "prediction"}`` for the current observation, given the episode so far.
+
+        :param observation: A single observation or a batch of them (leading dimension).
+        :param state: The state returned by the previous call (``None`` at the start): the episodes' history, of which
+            the backbone keeps its keys and values (or LSTM carry), so a step costs one backbone step.
+        :param episode_start: Which batch entries start a new episode (their history is dropped).
+        :param deterministic: The mean action instead of a sample.
+        :return: The action and the new state.
+        """
+        observation, single = batch_observation(observation, self.observation_space)
+        num_envs = len(observation["time_step"])
+        if state is None:
+            history = EpisodeHistory(self.backbone_observation_space, self.max_episode_steps, num_envs)
+            state = ActingState(history, np.zeros((num_envs, self.inner_action_dim), np.float32))
+        else:
+            state = state.copy()
+        if episode_start is not None:
+            state.start_episodes(episode_start)
+        steps = state.history.append(self._backbone_observation(observation, state.previous_actions))
+        self.policy.set_training_mode(False)  # as SB3's predict: no dropout, normalization by running statistics
+        actions, predictions = self._act(state.history, steps, deterministic)
+        state.previous_actions = actions
+        full_action = {"action": self._unscale_inner(actions), "prediction": predictions}
+        if single:
+            full_action = {key: value[0] for key, value in full_action.items()}
+        return full_action, state
+
+    def _backbone_observation(self, observation: dict[str, np.ndarray], previous_actions: np.ndarray) -> dict:
+        """What the backbone sees of a step: the observation (HAM adds the previous action)."""
+        return observation
+
+    def _act(self, history: EpisodeHistory, steps: np.ndarray, deterministic: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Actions in [-1, 1] ``(n, A)`` and predictions ``(n, *P)`` at the latest step (``steps``) of every episode
+        in ``history``, without gradients."""
+        raise NotImplementedError
+
     def _unscale_inner(self, scaled: np.ndarray) -> np.ndarray:
         """Actions in [-1, 1] -> the env's inner action bounds (SB3's convention for squashed policies)."""
         low, high = self.action_space.low, self.action_space.high

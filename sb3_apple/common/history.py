@@ -8,6 +8,7 @@ instead of a pass over ``o_0..o_t``.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -118,3 +119,21 @@ def batch_observation(observation: dict[str, np.ndarray], single_space: gym.spac
     if single:
         arrays = {key: value[None] for key, value in arrays.items()}
     return arrays, single
+
+
+@dataclass
+class ActingState:
+    """What ``predict`` carries from step to step: the running episodes' history, and the action each took last (in
+    [-1, 1]; zero at an episode's start), which HAM observes."""
+
+    history: EpisodeHistory
+    previous_actions: np.ndarray
+
+    def copy(self) -> ActingState:
+        return ActingState(self.history.copy(), self.previous_actions.copy())
+
+    def start_episodes(self, mask: np.ndarray) -> None:
+        """Forget the entries where ``mask`` is True: their next observation is an ``o_0``."""
+        mask = np.asarray(mask, dtype=bool).reshape(len(self.previous_actions))
+        self.history.start_episodes(mask)
+        self.previous_actions[mask] = 0.0

@@ -20,7 +20,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_apple.common.base import ActivePerceptionBase
 from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
-from sb3_apple.common.history import EpisodeHistory, batch_observation
+from sb3_apple.common.history import EpisodeHistory
 from sb3_apple.common.metrics import (
     EPISODE_STATS_WINDOW,
     record_episode_metrics,
@@ -106,47 +106,18 @@ class EpisodicOnPolicyAlgorithm(ActivePerceptionBase):
         self._running_metrics: list[list[dict[str, float]]] = []
 
     # ----------------------------------------------------------------------------------------- acting with history
-    def _with_previous_action(self, observation: dict[str, np.ndarray], previous_action: np.ndarray) -> dict[str, np.ndarray]:
+    def _backbone_observation(self, observation: dict[str, np.ndarray], previous_actions: np.ndarray) -> dict:
         if not self.observe_actions:
             return observation
-        return {**observation, PREVIOUS_ACTION_KEY: previous_action.astype(np.float32)}
+        return {**observation, PREVIOUS_ACTION_KEY: previous_actions.astype(np.float32)}
 
     def _act(self, history: EpisodeHistory, steps: np.ndarray, deterministic: bool) -> tuple[np.ndarray, np.ndarray]:
-        """Policy actions in [-1, 1] and predictions at the latest step of every episode in ``history``."""
         with torch.no_grad():
             states = history.latest_states(self.policy.backbone, steps, self.device)
             actions, _ = self.policy.sample_action(states, deterministic)
             predictions = self.policy.prediction_head(states)
         shape = (len(steps), *self.target_layout.prediction_shape)
         return actions.cpu().numpy(), predictions.cpu().numpy().reshape(shape)
-
-    def predict(
-        self,
-        observation: dict[str, np.ndarray],
-        state: tuple[EpisodeHistory, np.ndarray] | None = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-    ) -> tuple[dict[str, np.ndarray], tuple[EpisodeHistory, np.ndarray]]:
-        """The full action ``{"action", "prediction"}`` given the episode so far; the state carries the history (and
-        the last action, for the methods that observe it). Same use as AppleSAC's ``predict``."""
-        observation, single = batch_observation(observation, self.observation_space)
-        num_envs = len(observation["time_step"])
-        if state is None:
-            history = EpisodeHistory(self.backbone_observation_space, self.max_episode_steps, num_envs)
-            previous_action = np.zeros((num_envs, self.inner_action_dim), np.float32)
-        else:
-            history, previous_action = state[0].copy(), state[1].copy()
-        if episode_start is not None:
-            starting = np.asarray(episode_start, dtype=bool).reshape(num_envs)
-            history.start_episodes(starting)
-            previous_action[starting] = 0.0
-        steps = history.append(self._with_previous_action(observation, previous_action))
-        self.policy.set_training_mode(False)
-        actions, predictions = self._act(history, steps, deterministic)
-        full_action = {"action": self._unscale_inner(actions), "prediction": predictions}
-        if single:
-            full_action = {key: value[0] for key, value in full_action.items()}
-        return full_action, (history, actions)
 
     def restart_episodes(self) -> None:
         """Reset the envs, seeded from the run's seed and step (:func:`episode_seed`): every rollout starts this way
@@ -174,7 +145,7 @@ class EpisodicOnPolicyAlgorithm(ActivePerceptionBase):
         steps_per_env = 0
         callback.on_rollout_start()
         while collecting.any():
-            observation = self._with_previous_action(self._last_obs, previous_action)
+            observation = self._backbone_observation(self._last_obs, previous_action)
             steps = history.append(observation)
             actions, predictions = self._act(history, steps, deterministic=False)
             new_obs, rewards, dones, infos = env.step({"action": self._unscale_inner(actions), "prediction": predictions})
@@ -184,7 +155,7 @@ class EpisodicOnPolicyAlgorithm(ActivePerceptionBase):
             if not callback.on_step():
                 return False
             self._update_info_buffer(infos, dones)
-            terminal = {i: self._with_previous_action(infos[i]["terminal_observation"], actions[i])
+            terminal = {i: self._backbone_observation(infos[i]["terminal_observation"], actions[i])
                         for i in np.flatnonzero(dones)}
             buffer.add_adapter_step(observation, actions, infos, dones, terminal)
             record_episode_metrics(self._running_metrics, self.episode_metrics, infos, dones)
