@@ -96,3 +96,24 @@ def test_frozen_critics_are_in_eval_mode_without_gradients_and_come_back_as_they
         assert not any(p.requires_grad for p in policy.critics.parameters())
     assert policy.critics.training == training
     assert all(p.requires_grad for p in policy.critics.parameters())
+
+
+@pytest.mark.slow  # trains a few episodes first
+def test_the_temperature_step_moves_log_alpha_against_the_entropy_gap(monkeypatch):
+    model = _filled(AppleCrossQ, policy_delay=1, actor_steps_per_round=1)
+    sample_action = model.policy.sample_action
+
+    def certain(states, deterministic=False):  # log pi = 0: entropy 0, above the target entropy of -2
+        actions, log_prob = sample_action(states, deterministic)
+        return actions, torch.zeros_like(log_prob)
+
+    monkeypatch.setattr(model.policy, "sample_action", certain)
+    with torch.no_grad():
+        model.log_ent_coef.fill_(0.2)
+    lr, decay = model.preset.critic_learning_rate, model.preset.weight_decay
+    model.ent_coef_optimizer = torch.optim.AdamW([model.log_ent_coef], lr=lr, weight_decay=decay)
+    model._update(model.replay_buffer.sample(4))
+    # loss = -mean(log alpha (log pi + target)) = 2 log alpha: the gradient is +2, and AdamW's first step moves by lr
+    # against its sign, after the decoupled weight decay.
+    assert model.target_entropy == -2.0
+    torch.testing.assert_close(model.log_ent_coef.detach(), torch.tensor([0.2 * (1 - lr * decay) - lr]))
