@@ -4,8 +4,8 @@
         --out runs/tune_crossq
 
 The paper tuned its hyperparameters with HEBO and released none of that machinery. This is the search RL Zoo runs:
-Optuna's TPE sampler and a median pruner on the evaluation curve (a trial whose evaluation at a step is below the
-median of the earlier trials' at that step is stopped). The objective is the last evaluation of the trial's run
+Optuna's TPE sampler and a median pruner on the evaluation curve (a trial whose best evaluation so far is below the
+median of the earlier trials' best up to the same step is stopped). The objective is the last evaluation of the trial's run
 (``accuracy_final`` on the ``-test`` env for classification tasks, ``error_final``, minimized, for the others), under the same
 schedules as a full run of ``--steps`` steps.
 
