@@ -188,8 +188,9 @@ def main() -> None:
     if any(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials):
         best = study.best_trial
         print(f"best: trial {best.number}, objective {best.value:.4f}")
+        preset = {**best.params, **parse_overrides(args.override)}  # the fixed fields belong to the preset too
         print(f"{METHODS[args.method].algorithm.__name__}({args.env!r}, "
-              + ", ".join(f"{name}={value!r}" for name, value in best.params.items()) + ")")
+              + ", ".join(f"{name}={value!r}" for name, value in preset.items()) + ")")
     print(f"wrote {args.out / 'study.png'}")
 
 

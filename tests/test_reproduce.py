@@ -173,6 +173,7 @@ def test_tune_study_continues_in_parallel_and_prints_the_best_preset(tmp_path):
     first = subprocess.run([*command, "--trials", "2"], capture_output=True, text=True, timeout=600, env=environment)
     assert first.returncode == 0, first.stderr
     assert ": 2 trials" in first.stdout and "AppleCrossQ('CircleSquare-v0', actor_learning_rate=" in first.stdout
+    assert "learning_starts=100, batch_size=2)" in first.stdout  # the fixed fields are part of the best preset
     second = subprocess.run([*command, "--trials", "2", "--jobs", "2"], capture_output=True, text=True, timeout=600,
                             env=environment)
     assert second.returncode == 0, second.stderr
