@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import base64
+import contextlib
 import json
 import os
 import pickle
@@ -199,18 +200,14 @@ def crafted_and_damaged_files(out: Path, flips: int, seed: int) -> dict[str, int
     for field in _serialized_fields(out / "good.zip"):
         _rewrite_zip(out / "good.zip", out / "crafted.zip", {field: payload})
         counts["crafted"] += 1
-        try:
+        with contextlib.suppress(ValueError):  # refused: what should happen
             AppleCrossQ.load(out / "crafted.zip")
-        except ValueError:
-            pass
         counts["code_ran"] += marker.exists()
         marker.unlink(missing_ok=True)
     (out / "crafted_buffer.pkl").write_bytes(pickle.dumps(_Payload(marker)))
     counts["crafted"] += 1
-    try:
+    with contextlib.suppress(ValueError):
         model.load_replay_buffer(out / "crafted_buffer.pkl")
-    except ValueError:
-        pass
     counts["code_ran"] += marker.exists()
     rng = np.random.default_rng(seed)
     weights = {name: tensor.clone() for name, tensor in model.policy.state_dict().items()}

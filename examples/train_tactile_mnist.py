@@ -59,8 +59,7 @@ def main() -> None:
     remaining = args.steps - model.num_timesteps
     if remaining > 0:
         model.learn(remaining, callback=callbacks, reset_num_timesteps=model.num_timesteps == 0,
-                    tb_log_name=args.method, progress_bar=True)
-        callbacks[1].save()
+                    tb_log_name=args.method, progress_bar=True)  # the callback checkpoints the final state
 
     results = evaluate_active_perception(model, make_active_perception_vec_env("TactileMNIST-test-v0", 8), args.eval_episodes)
     print(f"TactileMNIST-test-v0 after {model.num_timesteps} steps: final accuracy {results['accuracy_final']:.3f}, "

@@ -191,8 +191,7 @@ def _train_run(
     ]
     remaining = steps - model.num_timesteps
     if remaining > 0:
-        model.learn(remaining, callback=callbacks, reset_num_timesteps=reset, tb_log_name=method)
-    callbacks[1].save()
+        model.learn(remaining, callback=callbacks, reset_num_timesteps=reset, tb_log_name=method)  # ends checkpointed
     (out / "done").touch()
     return curve
 

@@ -263,15 +263,9 @@ class AppleAlgorithm(ActivePerceptionBase):
         return result
 
     def restart_episodes(self) -> None:
-        """Reset the envs, seeded from the run's seed and step (:func:`episode_seed`), and drop the episodes that were
-        running. A run resumed from a checkpoint starts this way, so the checkpoint callback calls this right after it
-        saves: the run that goes on and every run resumed from the checkpoint then continue alike, step for step."""
-        if self.seed is not None:
-            self.env.seed(episode_seed(self.seed, self.num_timesteps))
-        self._last_obs = self.env.reset()
+        super().restart_episodes()
         self._last_episode_starts = np.ones((self.env.num_envs,), dtype=bool)
         self._rollout_state = None
-        self._running_metrics = [[] for _ in range(self.n_envs)]
         self.replay_buffer.discard_running_episodes()
 
     # SB3's attribute names for what the preset holds: one source of truth, so that setting them takes effect.
@@ -353,10 +347,8 @@ class AppleAlgorithm(ActivePerceptionBase):
             states = history.latest_states(self.policy.backbone, steps, self.device, self.incremental_acting)
             actions, _ = self.policy.sample_action(states, deterministic)
             predictions = self._predictions(states, actions)
-        actions = actions.cpu().numpy()[:, : self.inner_action_dim]
-        prediction_shape = (len(steps), *self.target_layout.prediction_shape)
-        return self._control_actions(actions, history.observations, steps), predictions.cpu().numpy().reshape(
-            prediction_shape)
+        actions = self._control_actions(actions.cpu().numpy()[:, : self.inner_action_dim], history.observations, steps)
+        return actions, predictions.cpu().numpy().reshape((len(steps), *self.target_layout.prediction_shape))
 
     def _predictions(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """The predictions made at ``states``: the prediction head's, or (PURE-RL) the tail of the actions."""

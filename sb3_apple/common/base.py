@@ -13,7 +13,7 @@ from sb3_apple.common.buffers import EpisodeBatch
 from sb3_apple.common.history import ActingState, EpisodeHistory, batch_observation
 from sb3_apple.common.metrics import no_running_episodes, purge_tensorboard_from, summarize_episode_metrics
 from sb3_apple.common.save_util import load_checked, restore_rng_states, rng_states, save_atomically
-from sb3_apple.common.utils import apply_torch_threads, masked_mean
+from sb3_apple.common.utils import apply_torch_threads, episode_seed, masked_mean
 from sb3_apple.common.vec_env import sb3_wrap_env
 
 
@@ -47,6 +47,15 @@ class ActivePerceptionBase:
     def between_episodes(self) -> bool:
         """True when no sub-env is inside an episode: all ended at the last step, or none has begun."""
         return no_running_episodes(self._running_metrics)
+
+    def restart_episodes(self) -> None:
+        """Reset the envs, seeded from the run's seed and step (:func:`episode_seed`), and forget the running
+        episodes. A run resumed from a checkpoint starts this way, so the checkpoint callback calls this right after it
+        saves: the run that goes on and every run resumed from the checkpoint then continue alike, step for step."""
+        if self.seed is not None:
+            self.env.seed(episode_seed(self.seed, self.num_timesteps))
+        self._last_obs = self.env.reset()
+        self._running_metrics = [[] for _ in range(self.env.num_envs)]
 
     def dump_logs(self, *args: Any) -> None:
         for name, value in summarize_episode_metrics(list(self.episode_metrics)).items():

@@ -117,7 +117,7 @@ class AtomicCheckpointCallback(BaseCallback):
     next env step, with the random generators' states, at the first step after ``save_freq`` where every sub-env's
     episode has ended (within one episode's worth of steps; otherwise at once, and the running episodes are dropped),
     and the run then restarts its envs from seeds of (seed, step) as a resumed run does (``restart_episodes()``). A
-    run that reaches its ``total_timesteps`` with a checkpoint due writes it at the end.
+    run that reaches its ``total_timesteps`` writes its final state as the last checkpoint.
 
     :param save_freq: Env steps between checkpoints.
     :param path: Checkpoint path without suffix: ``<path>.json``, ``<path>-<step>.zip`` and, with the buffer,
@@ -148,8 +148,7 @@ class AtomicCheckpointCallback(BaseCallback):
 
     def _on_training_end(self) -> None:
         # A finished run keeps its final state, to be extended later; a stopped one resumes from its last checkpoint.
-        finished = self.num_timesteps >= self.model._total_timesteps
-        if finished and self.num_timesteps >= self._next_save:
+        if self.num_timesteps >= self.model._total_timesteps:
             self._checkpoint()
 
     def _checkpoint(self) -> None:

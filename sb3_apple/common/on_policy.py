@@ -25,7 +25,6 @@ from sb3_apple.common.metrics import (
     EPISODE_STATS_WINDOW,
     record_episode_metrics,
 )
-from sb3_apple.common.utils import episode_seed
 from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env
 
 PREVIOUS_ACTION_KEY = "previous_action"
@@ -119,14 +118,6 @@ class EpisodicOnPolicyAlgorithm(ActivePerceptionBase):
         shape = (len(steps), *self.target_layout.prediction_shape)
         return actions.cpu().numpy(), predictions.cpu().numpy().reshape(shape)
 
-    def restart_episodes(self) -> None:
-        """Reset the envs, seeded from the run's seed and step (:func:`episode_seed`): every rollout starts this way
-        (whole episodes only), so a run resumed from a checkpoint at a rollout's start continues as the saved one."""
-        if self.seed is not None:
-            self.env.seed(episode_seed(self.seed, self.num_timesteps))
-        self._last_obs = self.env.reset()
-        self._running_metrics = [[] for _ in range(self.env.num_envs)]
-
     # -------------------------------------------------------------------------------------------------- rollouts
     def collect_rollouts(
         self, env: VecEnv, callback: BaseCallback, rollout_buffer: Any, n_rollout_steps: int
@@ -138,7 +129,7 @@ class EpisodicOnPolicyAlgorithm(ActivePerceptionBase):
             (n_rollout_steps + 2 * horizon) * (n_envs + 1), self.backbone_observation_space, self.inner_action_dim,
             self.target_layout, horizon, n_envs, self.device,
         )
-        self.restart_episodes()
+        self.restart_episodes()  # whole episodes only: every rollout starts from envs reset as a resumed run's are
         history = EpisodeHistory(self.backbone_observation_space, horizon, n_envs)
         previous_action = np.zeros((n_envs, self.inner_action_dim), np.float32)
         collecting = np.ones(n_envs, dtype=bool)
