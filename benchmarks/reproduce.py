@@ -9,7 +9,9 @@
 Each (method, seed) is a resumable run of ``train_curve.py`` under ``<out>/<env>/runs/<method>/seed_<seed>``; a killed
 sweep restarted with the same command continues where it stopped and skips finished runs. The schedules run over
 ``--schedule-steps``, by default the paper's run length for the env, so that a shorter run matches the paper's curve
-at the same step. Outputs, in the format of ``shared/reference/apple_paper_curves`` (``x, y_mean, y_std`` over seeds):
+at the same step. Evaluations sample actions from the policy (the authors' protocol) on the env's test split where
+it has one (``TactileMNIST-v0`` -> ``TactileMNIST-test-v0``: held-out objects, as the paper reports). Outputs, in
+the format of ``shared/reference/apple_paper_curves`` (``x, y_mean, y_std`` over seeds):
 ``<out>/<env>/<method>/{train,eval}_{final,avg}.csv`` and ``eval_{metric}_vec.csv`` (per glance, at the last step),
 ``<out>/<env>/curves.png`` and ``.svg`` (ours solid, the paper's dashed), and a summary table on stdout.
 """
