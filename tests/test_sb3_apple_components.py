@@ -292,6 +292,30 @@ def test_pre_ln_block_equals_torchs_transformer_encoder_layer_with_the_same_weig
     torch.testing.assert_close(weight_grads, reference_weight_grads)
 
 
+def test_a_block_restricted_to_its_first_outputs_equals_the_full_block_there():
+    """The ViT's last block computes its CLS token alone; values and gradients must be those of the full block."""
+    from sb3_apple.common.torch_layers import PreLNBlock, ViTEncoder
+
+    torch.manual_seed(0)
+    block = PreLNBlock(32, 8, 32, dropout=0.0, causal=False).double()
+    x = torch.randn(6, 17, 32, dtype=torch.float64, requires_grad=True)
+    grad = torch.randn(6, 2, 32, dtype=torch.float64)
+    restricted, full = block(x, num_outputs=2), block(x)[:, :2]
+    torch.testing.assert_close(restricted, full)
+    parameters = [x, *block.parameters()]
+    for ours, expected in zip(torch.autograd.grad(restricted, parameters, grad),
+                              torch.autograd.grad(full, parameters, grad), strict=True):
+        torch.testing.assert_close(ours, expected)
+    with pytest.raises(ValueError, match="causal attention needs as many queries as keys"):
+        PreLNBlock(32, 8, 32, dropout=0.0, causal=True)(x.float(), num_outputs=1)
+
+    vit = ViTEncoder((16, 16, 3), num_layers=2).eval()
+    images = torch.randint(0, 256, (5, 16, 16, 3), dtype=torch.uint8)
+    tokens = vit.patchify(images.permute(0, 3, 1, 2) / 255.0).flatten(2).transpose(1, 2)
+    tokens = torch.cat([vit.cls_token.expand(5, -1, -1), tokens], dim=1) + vit.position_embedding
+    torch.testing.assert_close(vit(images), vit.blocks(tokens)[:, 0])
+
+
 def test_replay_buffer_grows_as_episodes_arrive_and_keeps_them(tmp_path):
     steps = 4
     space = gym.spaces.Dict({"x": gym.spaces.Box(-1, 1, (3,), np.float32)})

@@ -450,8 +450,11 @@ class AppleAlgorithm(ActivePerceptionBase):
         #    plus the supervised prediction loss, then the entropy temperature.
         if self.n_critic_updates % self.policy_delay != 0:
             return
+        # The states h_0..h_{L-1} at which actions were taken: causal, so o_L is not needed (the critic step's pass
+        # is not reused: the backbone moved with the step before).
+        acted_on = {key: value[:, :-1] for key, value in batch.observations.items()}
         for _ in range(self.preset.actor_steps_per_round):
-            states = policy.backbone(batch.observations)[:, :-1]  # the backbone moved with the step before
+            states = policy.backbone(acted_on)
             if self.pure_rl:  # the label reaches PURE-RL through the reward only
                 prediction_loss = torch.zeros((), device=self.device)
             else:

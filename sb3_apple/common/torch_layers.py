@@ -118,25 +118,30 @@ class _KeysFirstAttention(torch.autograd.Function):
 def attention(
     q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout_p: float, causal: bool, shared_dropout: bool = True
 ) -> torch.Tensor:
-    """Multi-head attention on ``(..., T, d)`` (leading dimensions: batch and heads), dropout on the weights.
+    """Multi-head attention of ``(..., Tq, d)`` queries on ``(..., Tk, d)`` keys and values (leading dimensions:
+    batch and heads), dropout on the weights.
 
-    With ``shared_dropout`` (the authors' code: Flax's ``broadcast_dropout=True``), one ``(T, T)`` keep mask serves
+    With ``shared_dropout`` (the authors' code: Flax's ``broadcast_dropout=True``), one ``(Tq, Tk)`` keep mask serves
     every batch entry and head; otherwise each weight has its own. On other devices ``scaled_dot_product_attention``
     (torch's fused kernel) runs wherever it can, which is whenever no mask is shared; the CPU runs
     :class:`_KeysFirstAttention`, faster there than torch's unfused path (which SDPA takes with dropout on the CPU).
+    ``causal`` needs ``Tq == Tk``.
     """
+    *leading, query_steps, dims = q.shape
+    key_steps = k.shape[-2]
+    if causal and query_steps != key_steps:
+        raise ValueError(f"causal attention needs as many queries as keys, got {query_steps} and {key_steps}.")
     use_fused = q.device.type != "cpu" and (dropout_p == 0.0 or not shared_dropout)
     if use_fused:
         return nn.functional.scaled_dot_product_attention(q, k, v, dropout_p=dropout_p, is_causal=causal)
-    *leading, steps, dims = q.shape
-    q, k, v = (x.reshape(-1, steps, x.shape[-1]) for x in (q, k, v))
+    q, k, v = (x.reshape(-1, x.shape[-2], x.shape[-1]) for x in (q, k, v))
     keep_t = None
     if dropout_p > 0.0:
         # Drawn queries-first and transposed: the same masks as the textbook (queries, keys) layout draws.
-        keep_t = _keep_mask((steps, steps) if shared_dropout else (len(q), steps, steps), dropout_p, q.device)
-        keep_t = keep_t.transpose(-2, -1)
+        shape = (query_steps, key_steps) if shared_dropout else (len(q), query_steps, key_steps)
+        keep_t = _keep_mask(shape, dropout_p, q.device).transpose(-2, -1)
     out = _KeysFirstAttention.apply(q, k, v, keep_t, causal, dims**-0.5)
-    return out.reshape(*leading, steps, v.shape[-1])
+    return out.reshape(*leading, query_steps, v.shape[-1])
 
 
 def variance_scaling_(tensor: torch.Tensor, scale: float, fan_in: int) -> torch.Tensor:
@@ -220,7 +225,10 @@ class ViTEncoder(nn.Module):
         x = images.permute(0, 3, 1, 2).to(torch.float32) * self.scale
         tokens = self.patchify(x).flatten(2).transpose(1, 2)
         tokens = torch.cat([self.cls_token.expand(len(tokens), -1, -1), tokens], dim=1) + self.position_embedding
-        return self.blocks(tokens)[:, 0]
+        for block in self.blocks[:-1]:
+            tokens = block(tokens)
+        # The CLS token is the only output: the last block computes it alone (from every token's keys and values).
+        return self.blocks[-1](tokens, num_outputs=1)[:, 0]
 
 
 class ObservationEncoder(nn.Module):
@@ -308,7 +316,10 @@ class PreLNBlock(nn.Module):
         )
         self.output_dropout = Dropout(dropout)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, num_outputs: int | None = None) -> torch.Tensor:
+        """``(B, T, width)`` -> ``(B, T, width)``; with ``num_outputs``, only the first ``num_outputs`` tokens'
+        outputs (``(B, num_outputs, width)``), which attend to all ``T`` tokens: the same values, without computing
+        the rest (the ViT's last block, whose CLS token is its only output)."""
         batch, steps, width = x.shape
         head_dim = width // self.num_heads
         # One copy into (3, batch * heads, steps, head_dim): every attention operand is then a contiguous 3-D tensor.
@@ -318,10 +329,13 @@ class PreLNBlock(nn.Module):
             .permute(2, 0, 3, 1, 4)
             .reshape(3, batch * self.num_heads, steps, head_dim)
         )
+        if num_outputs is not None:
+            q, x = q[:, :num_outputs], x[:, :num_outputs]
         attended = attention(
             q, k, v, self.dropout if self.training else 0.0, self.causal, self.shared_attention_dropout
         )
-        attended = attended.view(batch, self.num_heads, steps, head_dim).transpose(1, 2).reshape(batch, steps, width)
+        outputs = x.shape[1]
+        attended = attended.view(batch, self.num_heads, outputs, head_dim).transpose(1, 2).reshape(batch, outputs, width)
         x = x + self.output_dropout(self.attention_output(attended))
         return x + self.mlp(self.mlp_norm(x))
 
