@@ -32,9 +32,19 @@ from pathlib import Path
 import torch
 
 import apple_envs  # noqa: F401  (registers the ids)
-from sb3_apple.experiments import METHODS, HelpFormatter
 
-TIMED_METHODS = ["crossq", "sac"]
+# Only what every timed version of the package has: a --baseline worker imports an older tree.
+from sb3_apple import AppleCrossQ, AppleSAC
+
+TIMED_METHODS = {"crossq": AppleCrossQ, "sac": AppleSAC}
+
+
+def help_formatter() -> type[argparse.HelpFormatter]:
+    try:
+        from sb3_apple.experiments import HelpFormatter
+    except ImportError:  # a --baseline worker in a tree older than sb3_apple.experiments
+        return argparse.HelpFormatter
+    return HelpFormatter
 
 
 def make_env(kind: str) -> str:
@@ -83,8 +93,10 @@ def measure_in_tree(tree: Path, args: argparse.Namespace, name: str, kind: str, 
     command = [sys.executable, __file__, "--worker", "--devices", device, "--methods", name, "--inputs", kind,
                "--threads", str(args.threads), "--seconds", str(args.seconds), "--env-steps", str(args.env_steps)]
     environment = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": str(args.threads)}
-    output = subprocess.run(command, env=environment, cwd=tree, capture_output=True, text=True, check=True).stdout
-    return json.loads(output.strip().splitlines()[-1])
+    result = subprocess.run(command, env=environment, cwd=tree, capture_output=True, text=True)
+    if result.returncode != 0:
+        raise RuntimeError(f"the measurement in {tree} failed:\n{result.stderr[-3000:]}")
+    return json.loads(result.stdout.strip().splitlines()[-1])
 
 
 def compare_with_baseline(args: argparse.Namespace) -> None:
@@ -115,13 +127,13 @@ def compare_with_baseline(args: argparse.Namespace) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=help_formatter())
     parser.add_argument("--devices", nargs="+", default=["cpu", "cuda"] if torch.cuda.is_available() else ["cpu"],
                         help="devices to time")
     parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     parser.add_argument("--seconds", type=float, default=10.0, help="measuring time per update benchmark")
     parser.add_argument("--env-steps", type=int, default=400, help="env steps of the learn() benchmark")
-    parser.add_argument("--methods", nargs="+", default=TIMED_METHODS, choices=TIMED_METHODS, help="which to time")
+    parser.add_argument("--methods", nargs="+", default=list(TIMED_METHODS), choices=list(TIMED_METHODS), help="which to time")
     parser.add_argument("--inputs", nargs="+", default=["glimpse", "tactile"], choices=["glimpse", "tactile"],
                         help="CircleSquare glimpses or TactileMNIST images (ViT)")
     parser.add_argument("--baseline", default=None, help="a git ref to time side by side with the current tree")
@@ -133,7 +145,7 @@ def main() -> None:
         compare_with_baseline(args)
         return
     if args.worker:  # one update measurement, as JSON, for compare_with_baseline
-        rate, _, _ = updates_per_second(METHODS[args.methods[0]].algorithm, args.inputs[0], args.devices[0], args.seconds)
+        rate, _, _ = updates_per_second(TIMED_METHODS[args.methods[0]], args.inputs[0], args.devices[0], args.seconds)
         import sb3_apple
 
         print(json.dumps({"updates_per_s": rate, "package": sb3_apple.__file__}))
@@ -144,7 +156,7 @@ def main() -> None:
     for device in args.devices:
         for name in args.methods:
             for kind in args.inputs:
-                algorithm = METHODS[name].algorithm
+                algorithm = TIMED_METHODS[name]
                 rate, batch_size, bytes_per_transition = updates_per_second(algorithm, kind, device, args.seconds)
                 env_rate, utd = env_steps_per_second(algorithm, kind, device, args.env_steps)
                 print(f"{name:<10} {kind:<8} {device:<6} {f'{batch_size}x17':>9} {rate:>10.1f} {env_rate:>12.1f} "
