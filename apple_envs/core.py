@@ -15,13 +15,16 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector.utils import batch_space
 
 from apple_envs.losses import LossFn
+
+if TYPE_CHECKING:
+    from apple_envs.wrappers import SparseLabelVectorWrapper
 
 
 class ActivePerceptionActionSpace(gym.spaces.Dict):
@@ -36,8 +39,11 @@ class ActivePerceptionActionSpace(gym.spaces.Dict):
         super().__init__({"action": inner_action_space, "prediction": prediction_space}, seed=seed)
 
     @property
-    def inner_action_space(self) -> gym.Space:
-        return self["action"]
+    def inner_action_space(self) -> gym.spaces.Box:
+        inner = self["action"]
+        if not isinstance(inner, gym.spaces.Box):
+            raise TypeError(f"The inner action space must be a Box (continuous control), got {inner}.")
+        return inner
 
     @property
     def prediction_space(self) -> gym.Space:
@@ -84,7 +90,7 @@ def _checked_box_value(key: str, value: Any, space: gym.spaces.Box, batch_shape:
 
 
 def validate_action(
-    action: Any, action_space: ActivePerceptionActionSpace, batch_shape: tuple[int, ...] = ()
+    action: Any, action_space: gym.Space, batch_shape: tuple[int, ...] = ()
 ) -> tuple[np.ndarray, Any]:
     """Check a full action against a *single* action space and return ``(inner_action, prediction)``.
 
@@ -99,26 +105,39 @@ def validate_action(
         raise ValueError(
             f"An active-perception action is a dict with the keys 'action' and 'prediction', got {keys}."
         )
+    if not isinstance(action_space, ActivePerceptionActionSpace):
+        raise TypeError(f"An active-perception env's action space is an ActivePerceptionActionSpace, got {action_space}.")
     inner_space = action_space.inner_action_space
     inner_action = _checked_box_value("action", action["action"], inner_space, batch_shape)
     inner_action = np.clip(inner_action, inner_space.low, inner_space.high)
     if not has_prediction(action_space.prediction_space):
         # Whatever stands in for "no prediction" (None, (), an empty array) is accepted and normalized.
         return inner_action, np.zeros((*batch_shape, 0), dtype=np.float32)
-    prediction = _checked_box_value("prediction", action["prediction"], action_space.prediction_space, batch_shape)
+    prediction_space = action_space.prediction_space
+    if not isinstance(prediction_space, gym.spaces.Box):
+        raise TypeError(f"A prediction space is a Box (or empty), got {prediction_space}.")
+    prediction = _checked_box_value("prediction", action["prediction"], prediction_space, batch_shape)
     return inner_action, prediction
+
+
+def protocol_action_space(env: Any, name: str = "action_space") -> ActivePerceptionActionSpace:
+    """``env.action_space`` (or another of its spaces, by name), checked to be the protocol's."""
+    space = getattr(env, name)
+    if not isinstance(space, ActivePerceptionActionSpace):
+        raise TypeError(f"{type(env).__name__}.{name} must be an ActivePerceptionActionSpace, got {space}.")
+    return space
 
 
 class ProtocolSpaces:
     """The protocol's ``inner_action_space`` and ``prediction_space``, read off the env's action space."""
 
     @property
-    def inner_action_space(self) -> gym.Space:
-        return self.action_space.inner_action_space
+    def inner_action_space(self) -> gym.spaces.Box:
+        return protocol_action_space(self).inner_action_space
 
     @property
     def prediction_space(self) -> gym.Space:
-        return self.action_space.prediction_space
+        return protocol_action_space(self).prediction_space
 
 
 class BaseActivePerceptionEnv(ProtocolSpaces, gym.Env, ABC):
@@ -181,12 +200,12 @@ class VectorProtocolSpaces(ProtocolSpaces):
     """The protocol's space properties of a batched env, read off its (single) action spaces."""
 
     @property
-    def single_inner_action_space(self) -> gym.Space:
-        return self.single_action_space.inner_action_space
+    def single_inner_action_space(self) -> gym.spaces.Box:
+        return protocol_action_space(self, "single_action_space").inner_action_space
 
     @property
     def single_prediction_space(self) -> gym.Space:
-        return self.single_action_space.prediction_space
+        return protocol_action_space(self, "single_action_space").prediction_space
 
 
 class ActivePerceptionVectorEnv(VectorProtocolSpaces, gym.vector.VectorEnv, ABC):
@@ -200,7 +219,8 @@ class ActivePerceptionVectorEnv(VectorProtocolSpaces, gym.vector.VectorEnv, ABC)
     :meth:`_prediction_target`; this class validates actions, scores predictions, builds ``info`` and autoresets.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {
+    # An instance attribute in gymnasium's declaration, so not a ClassVar here
+    metadata: dict[str, Any] = {  # noqa: RUF012
         "render_modes": ["rgb_array"],
         "render_fps": 4,
         "autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP,
@@ -229,7 +249,7 @@ class ActivePerceptionVectorEnv(VectorProtocolSpaces, gym.vector.VectorEnv, ABC)
         self.single_prediction_target_space = single_prediction_target_space
         self.prediction_target_space = batch_space(single_prediction_target_space, num_envs)
         self.loss_fn = loss_fn
-        self.env_rngs: list[np.random.Generator] | None = None
+        self.env_rngs: list[np.random.Generator] = []  # one per sub-env, from the first reset() on
         self._needs_reset = np.zeros(num_envs, dtype=bool)
 
     # ----------------------------------------------------------------------------------------------- subclass hooks
@@ -270,7 +290,7 @@ class ActivePerceptionVectorEnv(VectorProtocolSpaces, gym.vector.VectorEnv, ABC)
         elif seed is not None:
             super().reset(seed=seed)
             self.env_rngs = [np.random.default_rng(seed + i) for i in range(self.num_envs)]
-        elif self.env_rngs is None:
+        elif not self.env_rngs:
             self.env_rngs = [np.random.default_rng(s) for s in np.random.SeedSequence().spawn(self.num_envs)]
         # gymnasium's convention for resetting some sub-envs only (as SyncVectorEnv supports it)
         mask = np.ones(self.num_envs, dtype=bool) if not options or "reset_mask" not in options else options["reset_mask"]
@@ -284,7 +304,7 @@ class ActivePerceptionVectorEnv(VectorProtocolSpaces, gym.vector.VectorEnv, ABC)
     def step(
         self, action: dict[str, Any]
     ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        if self.env_rngs is None:
+        if not self.env_rngs:
             raise RuntimeError("Call reset() before step().")
         inner_action, prediction = validate_action(action, self.single_action_space, (self.num_envs,))
         # The prediction sent with this action is scored against the target of the episode it was made in, i.e. before
@@ -329,14 +349,14 @@ class SingleFromVectorEnv(BaseActivePerceptionEnv):
     :param vector_env: The batched env; it must have ``num_envs == 1``.
     """
 
-    def __init__(self, vector_env: ActivePerceptionVectorEnv):
+    def __init__(self, vector_env: ActivePerceptionVectorEnv | SparseLabelVectorWrapper):
         if vector_env.num_envs != 1:
             raise ValueError(f"SingleFromVectorEnv needs a vector env with num_envs=1, got {vector_env.num_envs}.")
         self.vector_env = vector_env
         self.metadata = {key: value for key, value in vector_env.metadata.items() if key != "autoreset_mode"}
         self.render_mode = vector_env.render_mode
         self.observation_space = vector_env.single_observation_space
-        self.action_space = vector_env.single_action_space
+        self.action_space = protocol_action_space(vector_env, "single_action_space")
         self.prediction_target_space = vector_env.single_prediction_target_space
         self.loss_fn = vector_env.loss_fn
 
@@ -357,7 +377,7 @@ class SingleFromVectorEnv(BaseActivePerceptionEnv):
         return _first(observation), float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
 
     def render(self) -> np.ndarray | None:
-        frames = self.vector_env.render()
+        frames: np.ndarray | None = self.vector_env.render()  # type: ignore[assignment]  # our batched frames
         return None if frames is None else frames[0]
 
     def close(self) -> None:

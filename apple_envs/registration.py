@@ -16,7 +16,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from apple_envs.core import SingleFromVectorEnv
+from apple_envs.core import ActivePerceptionVectorEnv, SingleFromVectorEnv
 from apple_envs.wrappers import SparseLabelVectorWrapper
 
 NAMESPACE = "apple_envs"
@@ -74,7 +74,7 @@ def make_vector_env(
     sparse_labels: bool = False,
     render_mode: str | None = None,
     **kwargs: Any,
-) -> gym.vector.VectorEnv:
+) -> ActivePerceptionVectorEnv | SparseLabelVectorWrapper:
     """Build a registered batched env (the ``vector_entry_point`` of every id)."""
     env = _load(vector_env_class)(num_envs=num_envs, render_mode=render_mode, **kwargs)
     return SparseLabelVectorWrapper(env) if sparse_labels else env

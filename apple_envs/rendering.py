@@ -16,7 +16,8 @@ def confidence_color(correct_label_prob: float) -> tuple[int, int, int]:
     if not np.isfinite(correct_label_prob):
         return COLOR_NO_PREDICTION
     quality = float(np.clip(correct_label_prob, 0.0, 1.0))
-    return tuple(int(c) for c in quality * COLOR_CONFIDENT + (1.0 - quality) * COLOR_WRONG)
+    red, green, blue = (int(c) for c in quality * COLOR_CONFIDENT + (1.0 - quality) * COLOR_WRONG)
+    return red, green, blue
 
 
 def draw_sensor_trail(

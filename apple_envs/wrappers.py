@@ -92,17 +92,18 @@ class ActivePerceptionWrapper(ProtocolSpaces, gym.Wrapper, gym.utils.RecordConst
             max_episode_steps=max_episode_steps,
         )
         super().__init__(env)
-        if target_fn is not None and None in (prediction_space, prediction_target_space, loss_fn):
+        if target_fn is None:
+            prediction_space, prediction_target_space, loss_fn = empty_prediction_space(), empty_prediction_space(), ZeroLoss()
+        elif prediction_space is None or prediction_target_space is None or loss_fn is None:
             raise ValueError("With a target_fn, pass its prediction_space, prediction_target_space and loss_fn too.")
-        self.step_limit = max_episode_steps or (env.spec.max_episode_steps if env.spec else None)
-        if not self.step_limit:
+        step_limit = max_episode_steps or (env.spec.max_episode_steps if env.spec else None)
+        if not step_limit:
             raise ValueError(f"{env} has no step limit; pass max_episode_steps=... (time_step needs it).")
+        self.step_limit: int = step_limit
         self.target_fn = target_fn
-        self.action_space = ActivePerceptionActionSpace(
-            env.action_space, prediction_space if target_fn is not None else empty_prediction_space()
-        )
-        self.prediction_target_space = prediction_target_space if target_fn is not None else empty_prediction_space()
-        self.loss_fn = loss_fn if target_fn is not None else ZeroLoss()
+        self.action_space = ActivePerceptionActionSpace(env.action_space, prediction_space)
+        self.prediction_target_space = prediction_target_space
+        self.loss_fn: LossFn = loss_fn
         inner = env.observation_space
         spaces = dict(inner.spaces) if isinstance(inner, gym.spaces.Dict) else {"observation": inner}
         if "time_step" in spaces:

@@ -10,7 +10,7 @@ import numpy as np
 
 from apple_envs.core import ActivePerceptionVectorEnv, empty_prediction_space
 from apple_envs.glimpse.datasets import CIFAR10Images, ImageClassificationDataset
-from apple_envs.losses import CrossEntropyLoss, ZeroLoss, softmax_numpy
+from apple_envs.losses import CrossEntropyLoss, LossFn, ZeroLoss, softmax_numpy
 from apple_envs.rendering import draw_sensor_trail
 
 ACTION_PENALTY = 1e-3
@@ -115,6 +115,9 @@ class GlimpseClassificationVectorEnv(ActivePerceptionVectorEnv):
             }
         )
         inner_action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        prediction_space: gym.spaces.Box
+        target_space: gym.Space
+        loss_fn: LossFn
         if with_prediction:
             prediction_space = gym.spaces.Box(-np.inf, np.inf, (dataset.num_classes,), np.float32)
             target_space = gym.spaces.Discrete(dataset.num_classes)
@@ -208,7 +211,7 @@ class GlimpseClassificationVectorEnv(ActivePerceptionVectorEnv):
         return bilinear_glimpses(self.images, self.to_pixels(positions), self.glimpse_offsets)
 
     # ---------------------------------------------------------------------------------------------------- rendering
-    def render(self) -> np.ndarray | None:
+    def render(self) -> np.ndarray | None:  # type: ignore[override]  # one array for the batch, as ap_gym's
         """The image of every sub-env with the glimpse trail, ``(num_envs, H', W', 3)`` uint8."""
         if self.render_mode != "rgb_array":
             return None

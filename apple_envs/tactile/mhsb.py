@@ -12,7 +12,7 @@ from __future__ import annotations
 import functools
 import os
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -134,7 +134,7 @@ class MHSBVectorEnv(ActivePerceptionVectorEnv):
     :param render_mode: ``None`` or ``"rgb_array"``.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {**ActivePerceptionVectorEnv.metadata, "render_fps": 2}
+    metadata: dict[str, Any] = {**ActivePerceptionVectorEnv.metadata, "render_fps": 2}  # noqa: RUF012
 
     def __init__(
         self,
@@ -200,7 +200,7 @@ class MHSBVectorEnv(ActivePerceptionVectorEnv):
     def _prediction_target(self) -> np.ndarray:
         return self.labels.copy()
 
-    def render(self) -> np.ndarray | None:
+    def render(self) -> np.ndarray | None:  # type: ignore[override]  # one array for the batch, as ap_gym's
         """The last pressure image of each sub-env, enlarged to 128x128 grey RGB."""
         if self.render_mode != "rgb_array":
             return None

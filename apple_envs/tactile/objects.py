@@ -247,7 +247,10 @@ def extrude(geometry: BaseGeometry, height: float) -> trimesh.Trimesh:
     meshes = [trimesh.creation.extrude_polygon(polygon, height) for polygon in polygons if polygon.area > 0]
     if not meshes:
         raise ValueError("Nothing to extrude: the geometry is empty.")
-    return trimesh.util.concatenate(meshes)
+    mesh = trimesh.util.concatenate(meshes)
+    if not isinstance(mesh, trimesh.Trimesh):  # concatenate returns a Trimesh for a list of them
+        raise TypeError(f"Extruding gave a {type(mesh).__name__}, not a mesh.")
+    return mesh
 
 
 def mesh_object_set(
@@ -345,8 +348,10 @@ def sklearn_digits(split: str) -> tuple[np.ndarray, np.ndarray]:
     raise ValueError(f"split must be 'train' or 'test', got {split!r}.")
 
 
-IDX_DTYPES = {0x08: np.uint8, 0x09: np.int8, 0x0B: np.dtype(">i2"), 0x0C: np.dtype(">i4"), 0x0D: np.dtype(">f4"),
-              0x0E: np.dtype(">f8")}
+IDX_DTYPES: dict[int, np.dtype] = {
+    code: np.dtype(name) for code, name in ((0x08, "u1"), (0x09, "i1"), (0x0B, ">i2"), (0x0C, ">i4"), (0x0D, ">f4"),
+                                            (0x0E, ">f8"))
+}
 MNIST_FILES = {
     "train": ("train-images-idx3-ubyte", "train-labels-idx1-ubyte"),
     "test": ("t10k-images-idx3-ubyte", "t10k-labels-idx1-ubyte"),
@@ -371,7 +376,7 @@ def read_idx(path: str | os.PathLike) -> np.ndarray:
     expected = "expected the IDX format: 2 zero bytes, a type byte, a dimension count, big-endian int32 sizes, data"
     if len(data) < 4 or data[0] != 0 or data[1] != 0 or data[2] not in IDX_DTYPES:
         raise ValueError(f"{path} is not an IDX file ({expected}).")
-    dtype, dims = np.dtype(IDX_DTYPES[data[2]]), data[3]
+    dtype, dims = IDX_DTYPES[data[2]], data[3]
     header = 4 + 4 * dims
     if len(data) < header:
         raise ValueError(f"{path} is truncated in its header ({expected}).")

@@ -158,7 +158,7 @@ class GelSightMini:
         indentation, surface = press(patch, self.indentation)
         indentation = cv2.GaussianBlur(indentation, (0, 0), sigmaX=self.blur_sigma[0], sigmaY=self.blur_sigma[1])
         if self.output == "depth":
-            image = indentation / self.indentation
+            image: np.ndarray = indentation / self.indentation
             if self.supersample > 1:
                 image = cv2.resize(image, self.image_size[::-1], interpolation=cv2.INTER_AREA)
             return np.clip(image, 0.0, 1.0)[..., None].astype(np.float32), surface

@@ -10,7 +10,7 @@ paper uses.
 from __future__ import annotations
 
 from abc import abstractmethod
-from typing import Any, ClassVar
+from typing import Any
 
 import cv2
 import gymnasium as gym
@@ -35,7 +35,7 @@ ACTION_MODES = ("ball3d", "box2d")
 
 def make_sensor(sensor: str, image_size: int | tuple[int, int]) -> Any:
     """The sensor model by name: ``"gelsight"`` (RGB), ``"depth"`` (the indentation map) or ``"taxim"``."""
-    size = (image_size, image_size) if isinstance(image_size, int) else tuple(image_size)
+    size = (image_size, image_size) if isinstance(image_size, int) else (int(image_size[0]), int(image_size[1]))
     if sensor in ("gelsight", "depth"):
         return GelSightMini(size, output="rgb" if sensor == "gelsight" else "depth")
     if sensor == "taxim":
@@ -93,7 +93,7 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
     :param render_mode: ``None`` or ``"rgb_array"``.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {**ActivePerceptionVectorEnv.metadata, "render_fps": 5}
+    metadata: dict[str, Any] = {**ActivePerceptionVectorEnv.metadata, "render_fps": 5}  # noqa: RUF012
 
     def __init__(
         self,
@@ -226,7 +226,7 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
         terminated = active & (self.time_steps >= self.step_limit)
         return base_reward, terminated, np.zeros(self.num_envs, dtype=bool)
 
-    def _touch(self, env_id: int) -> None:
+    def _touch(self, env_id: int | np.integer) -> None:
         """Press the sensor onto the object; then the touch pushes the object (Gaussian noise in its own frame).
 
         As in tactile-mnist, the push comes after the reading, so the next prediction's target (the object's pose for
@@ -261,7 +261,7 @@ class TactilePerceptionVectorEnv(ActivePerceptionVectorEnv):
         return {"index": self.object_indices.copy(), "object_pose": self.object_poses.astype(np.float32)}
 
     # ---------------------------------------------------------------------------------------------------- rendering
-    def render(self) -> np.ndarray | None:
+    def render(self) -> np.ndarray | None:  # type: ignore[override]  # one array for the batch, as ap_gym's
         """Top view of each plate (object, sensor trail coloured by prediction quality) beside the tactile image."""
         if self.render_mode != "rgb_array":
             return None

@@ -12,7 +12,7 @@ import os
 import time
 from collections import deque
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -27,12 +27,18 @@ from sb3_apple.common.metrics import (
     EPISODE_STATS_WINDOW,
     record_episode_metrics,
 )
+from sb3_apple.common.policies import ApplePolicy
 from sb3_apple.common.presets import DEFAULT_N_ENVS, ApplePreset, get_preset
 from sb3_apple.common.progress import ProgressCallback
 from sb3_apple.common.schedules import UpdateAccumulator, cumulative_updates, learning_rate_factor, linear_ramp
 from sb3_apple.common.torch_layers import uses_vision_encoder
 from sb3_apple.common.utils import episode_seed, flat, masked_mean
 from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env
+
+if TYPE_CHECKING:  # the mixin always sits before SAC or CrossQ
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm as _OffPolicyBase
+else:
+    _OffPolicyBase = object
 
 PURE_RL_PREDICTION_SCALE = 10.0  # our choice: logits in [-10, 10] span probabilities from 2e-9 to 1 - 2e-9
 
@@ -41,7 +47,7 @@ def observation_has_vision(observation_space: gym.spaces.Dict) -> bool:
     return any(uses_vision_encoder(space) for space in observation_space.spaces.values())
 
 
-class AppleAlgorithm(ActivePerceptionBase):
+class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
     __doc__ = "Mixin placed before SB3's ``SAC`` or sb3-contrib's ``CrossQ`` in the bases of an APPLE algorithm.\n" + (
         APPLE_PARAMETERS_DOC
     )
@@ -49,6 +55,9 @@ class AppleAlgorithm(ActivePerceptionBase):
     algorithm_name: str  # preset family: "sac" or "crossq"
     apple_policy_class: type
     use_target_networks: bool
+    policy: ApplePolicy
+    # Whole episodes, not SB3's transitions
+    replay_buffer: EpisodeReplayBuffer  # type: ignore[assignment]
     # False for the fixed-control baselines (APPLE-RND, APPLE-GRID): their actions come from _control_actions and only
     # the critic, the backbone and the prediction head train.
     trains_actor: bool = True
@@ -177,6 +186,7 @@ class AppleAlgorithm(ActivePerceptionBase):
             **{key: value for key, value in (self.policy_kwargs or {}).items() if key != "use_sde"},
         }
         self.inner_action_dim = int(np.prod(self.action_space.shape))
+        self.backbone_observation_space = self.observation_space
         policy_action_space = self.action_space
         if self.pure_rl:
             # PURE-RL: the prediction is part of the action, squashed to [-1, 1] and scaled to logits/values.
@@ -337,11 +347,6 @@ class AppleAlgorithm(ActivePerceptionBase):
         self.logger.record("train/learning_rate_critic", self.preset.critic_learning_rate * factor)
 
     # ----------------------------------------------------------------------------------------- acting with history
-    @property
-    def backbone_observation_space(self) -> gym.spaces.Dict:
-        """What the backbone sees of a step: the env's observation."""
-        return self.observation_space
-
     def _act(self, history: EpisodeHistory, steps: np.ndarray, deterministic: bool) -> tuple[np.ndarray, np.ndarray]:
         with torch.no_grad():
             states = history.latest_states(self.policy.backbone, steps, self.device, self.incremental_acting)

@@ -4,24 +4,32 @@ metrics in the logs, resuming, and the checks that stop a diverging run."""
 from __future__ import annotations
 
 import os
-from typing import Any
+from collections import deque
+from typing import TYPE_CHECKING, Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 
 from sb3_apple.common.buffers import EpisodeBatch
 from sb3_apple.common.history import ActingState, EpisodeHistory, batch_observation
 from sb3_apple.common.metrics import no_running_episodes, purge_tensorboard_from, summarize_episode_metrics
+from sb3_apple.common.prediction import TargetLayout
 from sb3_apple.common.save_util import load_checked, restore_rng_states, rng_states, save_atomically
 from sb3_apple.common.utils import apply_torch_threads, episode_seed, masked_mean
-from sb3_apple.common.vec_env import sb3_wrap_env
+from sb3_apple.common.vec_env import ActivePerceptionVecEnv, sb3_wrap_env
+
+if TYPE_CHECKING:  # the mixin always sits before an SB3 algorithm, whose attributes it uses
+    from stable_baselines3.common.base_class import BaseAlgorithm as _AlgorithmBase
+else:
+    _AlgorithmBase = object
 
 
 class NonFiniteLossError(FloatingPointError):
     """A loss became NaN or inf; training stops instead of corrupting the networks."""
 
 
-class ActivePerceptionBase:
+class ActivePerceptionBase(_AlgorithmBase):
     """Mixin placed before the SB3 algorithm class (through :class:`~sb3_apple.common.algorithm.AppleAlgorithm` or
     :class:`~sb3_apple.common.on_policy.EpisodicOnPolicyAlgorithm`).
 
@@ -31,6 +39,18 @@ class ActivePerceptionBase:
 
     apple_policy_class: type
     torch_threads: int | None = 1
+
+    # Narrower than SB3's declarations: what every algorithm of the package holds once set up (``env`` is None only
+    # for a model loaded without one, which cannot learn until set_env).
+    env: ActivePerceptionVecEnv
+    observation_space: gym.spaces.Dict
+    action_space: gym.spaces.Box
+    target_layout: TargetLayout
+    max_episode_steps: int
+    inner_action_dim: int
+    backbone_observation_space: gym.spaces.Dict  # what the backbone sees of a step
+    episode_metrics: deque[dict[str, np.ndarray]]
+    _running_metrics: list[list[dict[str, float]]]
 
     # Our adapter is already a VecEnv with episode statistics; SB3's Monitor and image transposition would break the
     # dict actions and the channels-last images.

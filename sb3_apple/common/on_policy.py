@@ -10,7 +10,7 @@ paper's tasks all end together, so nothing is thrown away).
 from __future__ import annotations
 
 from collections import deque
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -25,9 +25,16 @@ from sb3_apple.common.metrics import (
     EPISODE_STATS_WINDOW,
     record_episode_metrics,
 )
+from sb3_apple.common.policies import ActorValuePolicy
 from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env
 
 PREVIOUS_ACTION_KEY = "previous_action"
+
+
+if TYPE_CHECKING:  # the mixin always sits before PPO or OnPolicyAlgorithm
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm as _OnPolicyBase
+else:
+    _OnPolicyBase = object
 
 
 def discounted_advantages(
@@ -61,7 +68,7 @@ def discounted_advantages(
     return advantages, (advantages + values[:, :-1]) * mask
 
 
-class EpisodicOnPolicyAlgorithm(ActivePerceptionBase):
+class EpisodicOnPolicyAlgorithm(ActivePerceptionBase, _OnPolicyBase):
     """Mixin placed before SB3's ``PPO`` or ``OnPolicyAlgorithm``: whole-episode rollouts into an episode buffer,
     ``predict`` with the episode history, episode metrics in the logs, atomic saves.
 
@@ -74,6 +81,9 @@ class EpisodicOnPolicyAlgorithm(ActivePerceptionBase):
 
     observe_actions: bool = False
     count_reset_steps: bool = True
+    policy: ActorValuePolicy
+    # Whole episodes, not SB3's rollout of transitions; None between learn() calls
+    rollout_buffer: EpisodeReplayBuffer | None  # type: ignore[assignment]
 
     @staticmethod
     def _adapt_env(env: Any, n_envs: int, env_kwargs: dict[str, Any] | None) -> ActivePerceptionVecEnv | None:
