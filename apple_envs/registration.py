@@ -91,16 +91,6 @@ def sparse_id(env_id: str) -> str:
     return f"{name}-sparse-v{version}"
 
 
-def held_out_id(env_id: str) -> str:
-    """The env the paper evaluates a training env's policies on: its test split where the task has one
-    (``"TactileMNIST-v0"`` and ``"TactileMNIST-train-v0"`` -> ``"TactileMNIST-test-v0"``, held-out objects), else
-    ``env_id`` itself (CircleSquare, Toolbox and MHSB have no split). A namespace prefix is kept."""
-    namespace, separator, plain = env_id.rpartition("/")
-    name, version = plain.rsplit("-v", 1)
-    test_id = f"{name.removesuffix('-train')}-test-v{version}"
-    return f"{namespace}{separator}{test_id}" if test_id in ENVS else env_id
-
-
 def all_env_ids() -> list[str]:
     """Every plain id that this package registers, the sparse variants included."""
     return [variant for env_id in ENVS for variant in (env_id, sparse_id(env_id))]

@@ -23,7 +23,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
-from apple_envs.registration import held_out_id, sparse_id
+from apple_envs.registration import sparse_id
 from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback, load_checkpoint
 from sb3_apple.common.metrics import summarize_episode_metrics
 from sb3_apple.common.vec_env import make_active_perception_vec_env
@@ -165,8 +165,7 @@ def _train_run(
 ) -> Path:
     algorithm, method_kwargs, env_variant, evaluate_on_variant = METHODS[method]
     train_env = env_variant(env_id) if env_variant else env_id
-    # As the paper: metrics on held-out objects where the task has them
-    eval_env = train_env if evaluate_on_variant else held_out_id(env_id)
+    eval_env = train_env if evaluate_on_variant else env_id  # the callback evaluates on its test split, if any
     curve, checkpoint = out / "curve.csv", out / "checkpoint"
     if (out / "done").exists():
         return curve

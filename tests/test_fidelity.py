@@ -93,7 +93,7 @@ def test_row07_sparse_prediction_loss_is_the_mean_over_steps():
     model.policy.set_training_mode(True)
     torch.manual_seed(1)
     with torch.no_grad():
-        states = model.policy.backbone(batch.observations)[:, :-1]
+        states = model.policy.backbone({key: value[:, :-1] for key, value in batch.observations.items()})
         losses = model.target_layout.torch_loss(model.policy.prediction_head(states), batch.targets, batch.weights)
     expected = masked_mean(losses, batch.mask.float())
     model.n_critic_updates = model.preset.policy_delay - 1  # the next update has its actor round

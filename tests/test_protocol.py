@@ -15,7 +15,6 @@ from gymnasium.utils.env_checker import check_env
 
 import apple_envs
 from apple_envs import has_prediction
-from apple_envs.registration import held_out_id
 
 ALL_IDS = apple_envs.all_env_ids()
 CIFAR_IDS = [env_id for env_id in ALL_IDS if env_id.startswith("CIFAR10")]
@@ -155,22 +154,6 @@ def test_sparse_variant_weights_only_the_last_step():
         assert reward == pytest.approx(info["base_reward"] - weight * dense_info["prediction"]["loss"], abs=1e-9)
         assert info["prediction"]["metrics"] == dense_info["prediction"]["metrics"]
     assert env.prediction_target_space["weight"].shape == ()
-
-
-@pytest.mark.parametrize(
-    ("env_id", "held_out"),
-    [
-        ("TactileMNIST-v0", "TactileMNIST-test-v0"),
-        ("TactileMNIST-train-v0", "TactileMNIST-test-v0"),
-        ("apple_envs/CIFAR10-v0", "apple_envs/CIFAR10-test-v0"),
-        ("TactileMNISTVolume-v0", "TactileMNISTVolume-test-v0"),
-        ("CircleSquare-v0", "CircleSquare-v0"),
-        ("Toolbox-v0", "Toolbox-v0"),
-        ("TactileMNIST-sparse-v0", "TactileMNIST-sparse-v0"),
-    ],
-)
-def test_held_out_id_is_the_test_split_where_the_task_has_one(env_id, held_out):
-    assert held_out_id(env_id) == held_out
 
 
 @pytest.mark.parametrize(

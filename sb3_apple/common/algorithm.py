@@ -56,8 +56,10 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
     apple_policy_class: type
     use_target_networks: bool
     policy: ApplePolicy
-    # Whole episodes, not SB3's transitions
+    policy_class: type[ApplePolicy]  # type: ignore[assignment]
+    # Whole episodes, not SB3's transitions; made by learn() (it grows as it fills), None before
     replay_buffer: EpisodeReplayBuffer  # type: ignore[assignment]
+    _rollout_state: ActingState | None  # the acting state of the running episodes, None before their first step
     # False for the fixed-control baselines (APPLE-RND, APPLE-GRID): their actions come from _control_actions and only
     # the critic, the backbone and the prediction head train.
     trains_actor: bool = True
@@ -99,7 +101,7 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
         self.pure_rl = pure_rl
         super().__init__(
             policy=self.apple_policy_class,
-            env=vec_env,
+            env=vec_env,  # type: ignore[arg-type]  # None when SB3's load() builds the model
             learning_rate=preset.actor_learning_rate,
             buffer_size=buffer_size or 1,
             learning_starts=preset.learning_starts,
@@ -112,7 +114,7 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
             verbose=verbose,
             seed=seed,
             device=device,
-            _init_setup_model=False,
+            _init_setup_model=False,  # type: ignore[call-arg]  # SAC's and CrossQ's argument
             **self._base_algorithm_kwargs(preset),
         )
         if _init_setup_model:
@@ -158,16 +160,16 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
         self._pending_reset_steps = 0
         self.episode_metrics: deque[dict[str, np.ndarray]] = deque(maxlen=EPISODE_STATS_WINDOW)
         self._running_metrics: list[list[dict[str, float]]] = []
-        self._rollout_state: ActingState | None = None
+        self._rollout_state = None
         self._train_stats: dict[str, list[torch.Tensor]] = {}
 
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self._convert_train_freq()
-        env = self.env
-        self.target_layout = env.target_layout if env is not None else self.target_layout
-        self.max_episode_steps = env.max_episode_steps if env is not None else self.max_episode_steps
+        if self.env is not None:  # else (loaded without an env) both come with the saved data
+            self.target_layout = self.env.target_layout
+            self.max_episode_steps = self.env.max_episode_steps
         self.policy_kwargs = {
             "prediction_dim": self.target_layout.prediction_dim,
             "temporal_model": self.temporal_model,
@@ -204,14 +206,14 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
         self.ent_coef_optimizer = torch.optim.AdamW(
             [self.log_ent_coef], lr=self.preset.critic_learning_rate, weight_decay=self.preset.weight_decay
         )
-        self.replay_buffer = None
+        self.replay_buffer = None  # type: ignore[assignment]
 
     def _make_replay_buffer(self) -> EpisodeReplayBuffer:
         if self.buffer_size_override is not None:
             buffer_size = self.buffer_size_override
         else:
             # Without images the whole run fits: the buffer holds every transition. With images, the authors' cap.
-            buffer_size = self.schedule_horizon + (self.n_envs + 1) * self.max_episode_steps
+            buffer_size = self.horizon + (self.n_envs + 1) * self.max_episode_steps
             if observation_has_vision(self.observation_space):
                 buffer_size = min(buffer_size, self.preset.vision_buffer_size_per_env * self.n_envs)
         buffer = EpisodeReplayBuffer(
@@ -249,7 +251,7 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
 
     def remaining_updates(self, end_step: int) -> float:
         """Critic updates that the UTD schedule still makes from now to ``end_step`` env steps."""
-        preset, horizon = self.preset, max(1, self.schedule_horizon or 1)
+        preset, horizon = self.preset, self.horizon
 
         def made_by(step: float) -> float:
             return cumulative_updates(preset.initial_utd, preset.final_utd, preset.utd_ramp_fraction,
@@ -313,9 +315,14 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
                              f"target_update_interval={value!r} is not supported (tau sets how fast they follow).")
 
     @property
+    def horizon(self) -> int:
+        """Env steps of the schedules (UTD, learning rates): ``schedule_horizon``, or the first learn() call's."""
+        return max(1, self.schedule_horizon or 1)
+
+    @property
     def progress(self) -> float:
         """Training progress over the schedule horizon, in [0, 1]."""
-        return min(1.0, self.num_timesteps / max(1, self.schedule_horizon or 1))
+        return min(1.0, self.num_timesteps / self.horizon)
 
     def current_utd(self) -> float:
         preset = self.preset
@@ -330,7 +337,7 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
         if preset.lr_schedule_unit != "updates":
             raise ValueError(f"lr_schedule_unit must be 'updates' or 'env_steps', got {preset.lr_schedule_unit!r}.")
         total = cumulative_updates(
-            preset.initial_utd, preset.final_utd, preset.utd_ramp_fraction, 1.0, max(1, self.schedule_horizon or 1)
+            preset.initial_utd, preset.final_utd, preset.utd_ramp_fraction, 1.0, self.horizon
         )
         return min(1.0, self.n_critic_updates / max(total, 1.0))
 
@@ -352,8 +359,8 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
             states = history.latest_states(self.policy.backbone, steps, self.device, self.incremental_acting)
             actions, _ = self.policy.sample_action(states, deterministic)
             predictions = self._predictions(states, actions)
-        actions = self._control_actions(actions.cpu().numpy()[:, : self.inner_action_dim], history.observations, steps)
-        return actions, predictions.cpu().numpy().reshape((len(steps), *self.target_layout.prediction_shape))
+        env_actions = self._control_actions(actions.cpu().numpy()[:, : self.inner_action_dim], history.observations, steps)
+        return env_actions, predictions.cpu().numpy().reshape((len(steps), *self.target_layout.prediction_shape))
 
     def _predictions(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """The predictions made at ``states``: the prediction head's, or (PURE-RL) the tail of the actions."""
@@ -368,7 +375,7 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
         unless a fixed-control baseline overrides this."""
         return policy_actions
 
-    def _sample_action(
+    def _sample_action(  # type: ignore[override]  # the protocol's dict action goes to the env
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
     ) -> tuple[dict[str, np.ndarray], np.ndarray]:
         full_action, self._rollout_state = self.predict(self._last_obs, self._rollout_state)
@@ -386,7 +393,7 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
                 full_action["prediction"] = prediction.reshape(full_action["prediction"].shape)
         return full_action, scaled_action
 
-    def _store_transition(
+    def _store_transition(  # type: ignore[override]  # whole episodes and dict observations
         self,
         replay_buffer: EpisodeReplayBuffer,
         buffer_action: np.ndarray,
@@ -405,6 +412,7 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
             if self.num_timesteps > self.learning_starts:
                 self._pending_reset_steps += ended
         record_episode_metrics(self._running_metrics, self.episode_metrics, infos, dones)
+        assert self._rollout_state is not None, "_sample_action sets the acting state before every step"
         self._rollout_state.start_episodes(dones)
         self._last_obs = new_obs
 
@@ -552,12 +560,14 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.actor_optimizer", "policy.critic_optimizer", "ent_coef_optimizer"], ["log_ent_coef"]
 
-    def save_replay_buffer(self, path: str | os.PathLike) -> Path:
+    def save_replay_buffer(self, path: str | os.PathLike) -> Path:  # type: ignore[override]  # a path: written atomically
         """Write the replay buffer as a checksummed ``.npz`` of its filled part, atomically (no pickle); see
         :meth:`EpisodeReplayBuffer.save`. Returns the path written."""
         return self.replay_buffer.save(path)
 
-    def load_replay_buffer(self, path: str | os.PathLike, truncate_last_traj: bool = True, trusted: bool = False) -> None:
+    def load_replay_buffer(  # type: ignore[override]  # a path, and trusted for the pickled format
+        self, path: str | os.PathLike, truncate_last_traj: bool = True, trusted: bool = False
+    ) -> None:
         """Load a buffer written by :meth:`save_replay_buffer` (``.npz``, read without pickle and checked against its
         checksums). A pickled buffer (SB3's format, and ours before 2026-12-16) can run code when loaded: it loads only
         with ``trusted=True``, for files you wrote yourself."""

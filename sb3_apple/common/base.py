@@ -51,6 +51,7 @@ class ActivePerceptionBase(_AlgorithmBase):
     backbone_observation_space: gym.spaces.Dict  # what the backbone sees of a step
     episode_metrics: deque[dict[str, np.ndarray]]
     _running_metrics: list[list[dict[str, float]]]
+    _last_obs: dict[str, np.ndarray]  # type: ignore[assignment]
 
     # Our adapter is already a VecEnv with episode statistics; SB3's Monitor and image transposition would break the
     # dict actions and the channels-last images.
@@ -98,7 +99,7 @@ class ActivePerceptionBase(_AlgorithmBase):
         return ""
 
     # ------------------------------------------------------------------------------------------ acting and losses
-    def predict(
+    def predict(  # type: ignore[override]  # the protocol's dict action, and the episode history as the state
         self,
         observation: dict[str, np.ndarray],
         state: ActingState | None = None,
@@ -158,7 +159,9 @@ class ActivePerceptionBase(_AlgorithmBase):
         return batch.base_rewards - self.target_layout.torch_loss(predictions, batch.targets, batch.weights)
 
     # -------------------------------------------------------------------------------------------- saving/loading
-    def save(self, path: str | os.PathLike, exclude: Any = None, include: Any = None) -> None:
+    def save(  # type: ignore[override]  # a path: a stream cannot be written atomically
+        self, path: str | os.PathLike, exclude: Any = None, include: Any = None
+    ) -> None:
         """Save atomically: a complete file appears under ``path`` or nothing changes. The file carries the random
         generators' states (torch, numpy), which :meth:`load` restores, so that a resumed run draws what the saved
         one would have drawn next."""
@@ -167,7 +170,9 @@ class ActivePerceptionBase(_AlgorithmBase):
         save_atomically(super().save, path, exclude=exclude, include=include)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, env: Any = None, trusted: bool = False, **kwargs: Any) -> Any:
+    def load(  # type: ignore[override]  # trusted: see load_checked
+        cls, path: str | os.PathLike, env: Any = None, trusted: bool = False, **kwargs: Any
+    ) -> Any:
         """SB3's ``load`` without running code from the file (see :func:`load_checked`; ``trusted=True`` is SB3's own
         unpickling), with one clear ``ValueError`` naming the file for a damaged file or one of another class, and the
         random generators' states of the saved run restored (SB3's load reseeds them with the run's seed)."""

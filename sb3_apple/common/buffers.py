@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from sb3_apple.common.prediction import TargetLayout
+from sb3_apple.common.utils import box_spaces
 
 BUFFER_FORMAT = "sb3_apple.EpisodeReplayBuffer/1"
 # The per-episode tensors besides the observations.
@@ -98,7 +99,7 @@ class EpisodeReplayBuffer:
         self.device = torch.device(device)
         steps, obs_steps = max_episode_steps, max_episode_steps + 1
         self.required_bytes = self.capacity * (
-            obs_steps * sum(_storage_size(space) for space in observation_space.spaces.values())
+            obs_steps * sum(_storage_size(space) for space in box_spaces(observation_space).values())
             + steps * (4 * action_dim + 4 + 4 + 1 + int(np.prod(target_layout.target_shape, dtype=np.int64))
                        * torch.empty((), dtype=target_layout.target_dtype).element_size())
             + 8
@@ -118,7 +119,7 @@ class EpisodeReplayBuffer:
 
         self.observations = {
             key: zeros(obs_steps, *space.shape, dtype=_storage_dtype(space))
-            for key, space in observation_space.spaces.items()
+            for key, space in box_spaces(observation_space).items()
         }
         self.actions = zeros(steps, action_dim)
         self.base_rewards = zeros(steps)
@@ -189,7 +190,7 @@ class EpisodeReplayBuffer:
         arrays["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
         temporary = path.with_name(path.name + ".tmp")
         with temporary.open("wb") as file:
-            np.savez(file, **arrays)
+            np.savez(file, **arrays)  # type: ignore[arg-type]  # no array is named allow_pickle
             file.flush()
             os.fsync(file.fileno())
         os.replace(temporary, path)
@@ -272,7 +273,7 @@ class EpisodeReplayBuffer:
         self.weights[slots, steps] = self._as_tensor(weights, torch.float32)
         self.terminated[slots, steps] = self._as_tensor(terminated, torch.bool)
         self._env_steps += 1
-        for env_index in np.flatnonzero(dones):
+        for env_index in map(int, np.flatnonzero(dones)):
             slot, length = slots[env_index], self._env_steps[env_index]
             for key, value in terminal_observations[env_index].items():
                 self.observations[key][slot, length] = self._as_tensor(value, self.observations[key].dtype)
@@ -291,7 +292,7 @@ class EpisodeReplayBuffer:
         """:meth:`add` for one step of the env adapter, whose ``infos`` carry each sub-env's base reward, target,
         loss weight, termination flag and (at an episode's end) terminal observation."""
         if terminal_observations is None:
-            terminal_observations = {i: infos[i]["terminal_observation"] for i in np.flatnonzero(dones)}
+            terminal_observations = {int(i): infos[i]["terminal_observation"] for i in np.flatnonzero(dones)}
         self.add(
             observations=observations,
             actions=actions,

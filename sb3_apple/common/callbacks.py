@@ -6,13 +6,16 @@ import json
 import os
 import re
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_apple.common.evaluation import evaluate_active_perception, evaluation_env_id
 from sb3_apple.common.vec_env import make_active_perception_vec_env
+
+if TYPE_CHECKING:
+    from sb3_apple.common.base import ActivePerceptionBase
 
 
 class AppleEvalCallback(BaseCallback):
@@ -27,6 +30,8 @@ class AppleEvalCallback(BaseCallback):
     :param seed: Seeds each evaluation (envs and action sampling) from this and the env step, so that same-seed runs
         evaluate alike; default: the model's seed (an unseeded model evaluates unseeded).
     """
+
+    model: ActivePerceptionBase  # type: ignore[assignment]  # one of this package's algorithms
 
     def __init__(
         self,
@@ -84,6 +89,7 @@ class AppleEvalCallback(BaseCallback):
         return self.last_results
 
     def _append_csv(self, step: int, results: dict[str, float]) -> None:
+        assert self.log_path is not None
         new_file = not self.log_path.exists()
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         with self.log_path.open("a") as file:
@@ -124,6 +130,8 @@ class AtomicCheckpointCallback(BaseCallback):
         ``<path>-<step>_replay_buffer.npz``.
     :param save_replay_buffer: Also write the replay buffer (off-policy algorithms).
     """
+
+    model: ActivePerceptionBase  # type: ignore[assignment]  # one of this package's algorithms
 
     def __init__(self, save_freq: int, path: str | os.PathLike, save_replay_buffer: bool = False, verbose: int = 0):
         super().__init__(verbose)
@@ -185,7 +193,7 @@ def save_checkpoint(model: Any, path: str | os.PathLike, save_replay_buffer: boo
     return manifest_path
 
 
-def load_checkpoint(algorithm: type, path: str | os.PathLike, **load_kwargs: Any) -> Any | None:
+def load_checkpoint(algorithm: type[ActivePerceptionBase], path: str | os.PathLike, **load_kwargs: Any) -> Any | None:
     """The model (and replay buffer) of the checkpoint whose manifest is ``<path>.json``, or None if there is none.
 
     :param algorithm: The class to load with (``AppleSAC``, ...); a checkpoint of another class raises ``ValueError``.

@@ -49,7 +49,7 @@ def _run_evaluation(model: Any, env: ActivePerceptionVecEnv, num_episodes: int, 
     base_returns: list[float] = []
     running: list[list[dict[str, float]]] = [[] for _ in range(env.num_envs)]
     running_base = np.zeros(env.num_envs)
-    observation = env.reset()
+    observation: Any = env.reset()  # the Dict observation
     state, episode_start = None, np.ones(env.num_envs, dtype=bool)
     while len(returns) < num_episodes:
         action, state = model.predict(observation, state, episode_start, deterministic)

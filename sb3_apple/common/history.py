@@ -15,6 +15,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from sb3_apple.common.utils import box_spaces, space_shape
+
 
 class EpisodeHistory:
     """The observations ``o_0..o_t`` of a batch of running episodes, padded to ``max_episode_steps + 1``.
@@ -28,7 +30,7 @@ class EpisodeHistory:
         self.max_episode_steps = max_episode_steps
         self.observations = {
             key: np.zeros((num_envs, max_episode_steps + 1, *space.shape), dtype=space.dtype)
-            for key, space in observation_space.spaces.items()
+            for key, space in box_spaces(observation_space).items()
         }
         self.lengths = np.zeros(num_envs, dtype=np.int64)
         self.cache: list[torch.Tensor] | None = None  # the backbone's, made at the first latest_states()
@@ -103,7 +105,7 @@ def batch_observation(observation: dict[str, np.ndarray], single_space: gym.spac
     arrays = {key: np.asarray(value) for key, value in observation.items()}
     batch_shapes = {}
     for key, array in arrays.items():
-        shape = single_space[key].shape
+        shape = space_shape(single_space[key])
         if array.shape == shape:
             batch_shapes[key] = ()
         elif array.ndim == len(shape) + 1 and array.shape[1:] == shape:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections import deque
+from collections.abc import MutableSequence
 from typing import Any
 
 import numpy as np
@@ -12,16 +12,16 @@ EPISODE_STATS_WINDOW = 100  # the training episodes that the rollout/ metrics av
 
 
 def record_episode_metrics(
-    running: list[list[dict[str, float]]], finished: deque, infos: list[dict[str, Any]], dones: np.ndarray
+    running: list[list[dict[str, float]]], finished: MutableSequence, infos: list[dict[str, Any]], dones: np.ndarray
 ) -> None:
     """Append each sub-env's step metrics to its running episode, and move the episodes that ended to ``finished``."""
     for env_index, info in enumerate(infos):
         running[env_index].append(info["metrics"])
-    for env_index in np.flatnonzero(dones):
-        steps = running[env_index]
+    for ended in np.flatnonzero(dones):
+        steps = running[ended]
         if steps and steps[0]:
             finished.append({name: np.array([s[name] for s in steps]) for name in steps[0]})
-        running[env_index] = []
+        running[ended] = []
 
 
 def no_running_episodes(running: list[list[dict[str, float]]]) -> bool:

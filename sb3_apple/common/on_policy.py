@@ -81,7 +81,8 @@ class EpisodicOnPolicyAlgorithm(ActivePerceptionBase, _OnPolicyBase):
 
     observe_actions: bool = False
     count_reset_steps: bool = True
-    policy: ActorValuePolicy
+    policy: ActorValuePolicy  # type: ignore[assignment]  # not SB3's ActorCriticPolicy: the backbone sees episodes
+    policy_class: type[ActorValuePolicy]  # type: ignore[assignment]
     # Whole episodes, not SB3's rollout of transitions; None between learn() calls
     rollout_buffer: EpisodeReplayBuffer | None  # type: ignore[assignment]
 
@@ -149,20 +150,21 @@ class EpisodicOnPolicyAlgorithm(ActivePerceptionBase, _OnPolicyBase):
             observation = self._backbone_observation(self._last_obs, previous_action)
             steps = history.append(observation)
             actions, predictions = self._act(history, steps, deterministic=False)
-            new_obs, rewards, dones, infos = env.step({"action": self._unscale_inner(actions), "prediction": predictions})
+            full_action = {"action": self._unscale_inner(actions), "prediction": predictions}
+            new_obs, rewards, dones, infos = env.step(full_action)  # type: ignore[arg-type]  # the protocol's dict
             self.num_timesteps += n_envs + (int(np.count_nonzero(dones)) if self.count_reset_steps else 0)
             steps_per_env += 1
             callback.update_locals(locals())
             if not callback.on_step():
                 return False
             self._update_info_buffer(infos, dones)
-            terminal = {i: self._backbone_observation(infos[i]["terminal_observation"], actions[i])
+            terminal = {int(i): self._backbone_observation(infos[i]["terminal_observation"], actions[i])
                         for i in np.flatnonzero(dones)}
             buffer.add_adapter_step(observation, actions, infos, dones, terminal)
             record_episode_metrics(self._running_metrics, self.episode_metrics, infos, dones)
             history.start_episodes(dones)
             previous_action = np.where(dones[:, None], 0.0, actions).astype(np.float32)
-            self._last_obs = new_obs
+            self._last_obs = new_obs  # type: ignore[assignment]  # a Dict observation
             if steps_per_env >= n_rollout_steps:
                 collecting &= ~dones
         self.rollout_buffer = buffer
@@ -172,6 +174,8 @@ class EpisodicOnPolicyAlgorithm(ActivePerceptionBase, _OnPolicyBase):
 
     def rollout_episodes(self) -> EpisodeBatch:
         """Every episode of the last rollout."""
+        if self.rollout_buffer is None:
+            raise RuntimeError("No rollout yet: rollout_episodes() is for train(), after collect_rollouts().")
         return self.rollout_buffer.episodes(self.rollout_buffer.finished_slots())
 
     def _update_current_progress_remaining(self, num_timesteps: int, total_timesteps: int) -> None:

@@ -75,6 +75,10 @@ class ApplePolicy(BasePolicy):
         defaults).
     """
 
+    observation_space: gym.spaces.Dict
+    action_space: gym.spaces.Box
+
+
     def __init__(
         self,
         observation_space: gym.spaces.Dict,
@@ -217,7 +221,9 @@ class ApplePolicy(BasePolicy):
         """Actions for the last step of observation sequences ``(B, T, ...)``."""
         return self.sample_action(self.backbone(observations)[:, -1], deterministic)[0]
 
-    def _predict(self, observation: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
+    def _predict(  # type: ignore[override]  # Dict observations only
+        self, observation: dict[str, torch.Tensor], deterministic: bool = False
+    ) -> torch.Tensor:
         # A single observation is an episode of one step; the algorithms' predict() carries the history.
         sequences = {key: value[:, None] for key, value in observation.items()}
         return self.forward(sequences, deterministic)
@@ -258,7 +264,9 @@ class ActorValuePolicy(BasePolicy):
         self.value_head = nn.Linear(state_dim, 1)
         self.prediction_head = nn.Linear(state_dim, prediction_dim)
         self.action_dist = SquashedDiagGaussianDistribution(action_dim)
-        self.optimizer = optimizer_class(self.parameters(), lr=lr_schedule(1.0), **self.optimizer_kwargs)
+        self.optimizer = optimizer_class(
+            self.parameters(), lr=lr_schedule(1.0), **self.optimizer_kwargs  # type: ignore[call-arg]  # as every torch optimizer
+        )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -289,5 +297,7 @@ class ActorValuePolicy(BasePolicy):
         """Actions for the last step of observation sequences ``(B, T, ...)``."""
         return self.sample_action(self.backbone(observations)[:, -1], deterministic)[0]
 
-    def _predict(self, observation: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
+    def _predict(  # type: ignore[override]  # Dict observations only
+        self, observation: dict[str, torch.Tensor], deterministic: bool = False
+    ) -> torch.Tensor:
         return self.forward({key: value[:, None] for key, value in observation.items()}, deterministic)

@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from apple_envs import CrossEntropyLoss, MSELoss, has_prediction
+from sb3_apple.common.utils import space_shape
 
 
 class TargetLayout:
@@ -25,18 +26,20 @@ class TargetLayout:
     def __init__(self, prediction_space: gym.Space, prediction_target_space: gym.Space, loss_fn: Any):
         self.loss_fn = loss_fn
         self.has_prediction = has_prediction(prediction_space)
-        self.prediction_shape: tuple[int, ...] = prediction_space.shape if self.has_prediction else (0,)
+        self.prediction_shape = space_shape(prediction_space) if self.has_prediction else (0,)
         self.prediction_dim = int(np.prod(self.prediction_shape))
         self.weighted = (
             isinstance(prediction_target_space, gym.spaces.Dict)
             and set(prediction_target_space.spaces) == {"target", "weight"}
         )
-        core = prediction_target_space["target"] if self.weighted else prediction_target_space
+        core = prediction_target_space
+        if isinstance(prediction_target_space, gym.spaces.Dict) and self.weighted:
+            core = prediction_target_space["target"]
         self.is_discrete = isinstance(core, gym.spaces.Discrete)
         if not self.has_prediction:
             self.target_shape: tuple[int, ...] = (0,)
         else:
-            self.target_shape = () if self.is_discrete else tuple(core.shape)
+            self.target_shape = () if self.is_discrete else space_shape(core)
         self.target_dtype = torch.int64 if self.is_discrete else torch.float32
 
     def fallback_metrics(self, prediction: np.ndarray, target: np.ndarray) -> dict[str, np.ndarray]:

@@ -90,33 +90,32 @@ PRESETS: dict[tuple[str, bool], ApplePreset] = {
 # The LSTM ablation (the authors' ``{sac,crossq}/lstm_{dense,vit}.yaml``, their own HEBO results): other learning
 # rates, UTD schedules over the whole run, gradient clipping; critics without the residual, CrossQ's with LayerNorm
 # in the hidden layers and BatchNorm on the inputs.
-_LSTM = dict(critic_skip_connection=False)
 LSTM_PRESETS: dict[tuple[str, bool], ApplePreset] = {
     ("sac", False): ApplePreset(
         actor_learning_rate=1.432875888690191e-06, critic_learning_rate=2.4080346198693034e-04,
         lr_schedule="constant", lr_warmup_fraction=0.0,
         initial_utd=2.324022838681513, final_utd=4.749407234489045, utd_ramp_fraction=1.0,
-        batch_size=32, critic_norm="none", max_grad_norm=41.01203711786277, **_LSTM,
+        batch_size=32, critic_norm="none", max_grad_norm=41.01203711786277, critic_skip_connection=False,
     ),
     ("sac", True): ApplePreset(
         actor_learning_rate=1.8924232663732112e-04, critic_learning_rate=4.085511215266315e-04,
         lr_schedule="constant", lr_warmup_fraction=0.0,
         initial_utd=0.3295780080523606, final_utd=0.4586235468898557, utd_ramp_fraction=0.5,
-        batch_size=8, critic_norm="none", max_grad_norm=7989.072049990323, **_LSTM,
+        batch_size=8, critic_norm="none", max_grad_norm=7989.072049990323, critic_skip_connection=False,
     ),
     ("crossq", False): ApplePreset(
         actor_learning_rate=3.996343128179805e-06, critic_learning_rate=8.605766697725939e-05,
         lr_schedule="constant", lr_warmup_fraction=0.0,
         initial_utd=3.1855833418690715, final_utd=0.6151014585301664, utd_ramp_fraction=1.0,
         batch_size=32, critic_norm="layer_norm", critic_input_norm="batch_norm", max_grad_norm=0.10003437013029032,
-        **_LSTM,
+        critic_skip_connection=False,
     ),
     ("crossq", True): ApplePreset(
         actor_learning_rate=1.0649358677717924e-05, critic_learning_rate=6.921291606875922e-06,
         lr_schedule="constant", lr_warmup_fraction=0.0,
         initial_utd=1.4721575187452722, final_utd=3.008177767510731, utd_ramp_fraction=0.5,
         batch_size=8, critic_norm="layer_norm", critic_input_norm="batch_norm", max_grad_norm=6329.489931820099,
-        **_LSTM,
+        critic_skip_connection=False,
     ),
 }
 

@@ -11,9 +11,12 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from stable_baselines3.common.callbacks import BaseCallback
+
+if TYPE_CHECKING:
+    from sb3_apple.common.algorithm import AppleAlgorithm
 
 
 def format_seconds(seconds: float | None) -> str:
@@ -31,9 +34,12 @@ class ProgressCallback(BaseCallback):
     :param stream: Where to write (default ``sys.stdout``).
     """
 
+    model: AppleAlgorithm  # type: ignore[assignment]
+
     def __init__(self, print_every: int | None = None, stream: TextIO | None = None):
         super().__init__()
         self.print_every = print_every
+        self._every = 0  # env steps between plain lines in this run
         self.stream = stream or sys.stdout
         self._bar: Any = None
 
@@ -45,9 +51,8 @@ class ProgressCallback(BaseCallback):
         vector_env = getattr(model.env, "env", model.env)  # the gymnasium vector env inside the SB3 adapter
         spec = getattr(vector_env, "spec", None)
         self._label = f"{type(model).__name__} {spec.id if spec is not None else type(vector_env).__name__}"
-        if self.print_every is None:
-            self.print_every = max(1000, (self._end_step - self._start_step) // 50)
-        self._next_print = self._start_step + self.print_every
+        self._every = self.print_every or max(1000, (self._end_step - self._start_step) // 50)
+        self._next_print = self._start_step + self._every
         if self.stream.isatty():
             from tqdm import tqdm
 
@@ -84,10 +89,10 @@ class ProgressCallback(BaseCallback):
         if self._bar is not None:
             self._bar.update(self.model.num_timesteps - self._bar.n)
             if self.model.num_timesteps >= self._next_print:
-                self._next_print += max(1, self.print_every // 10)
+                self._next_print += max(1, self._every // 10)
                 self._bar.set_postfix(self.status(), refresh=False)
         elif self.model.num_timesteps >= self._next_print:
-            self._next_print += self.print_every
+            self._next_print += self._every
             fields = " ".join(f"{key} {value}" for key, value in self.status().items())
             print(f"{self._label} {self.model.num_timesteps:,}/{self._end_step:,} {fields}", file=self.stream,
                   flush=True)

@@ -7,12 +7,15 @@ import os
 import pickle
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from sb3_apple.common.safe_load import decode_pickled_fields
+
+if TYPE_CHECKING:
+    from sb3_apple.common.base import ActivePerceptionBase
 
 
 def rng_states(device: torch.device) -> dict[str, Any]:
@@ -33,7 +36,9 @@ def restore_rng_states(states: dict[str, Any] | None, device: torch.device) -> N
         torch.cuda.set_rng_state(torch.from_numpy(states["cuda"]), device)
 
 
-def load_checked(cls: type, load: Any, path: str | os.PathLike, trusted: bool = False, **kwargs: Any) -> Any:
+def load_checked(
+    cls: type[ActivePerceptionBase], load: Any, path: str | os.PathLike, trusted: bool = False, **kwargs: Any
+) -> Any:
     """``load(path, **kwargs)`` after checking that ``path`` is a model file that ``cls`` wrote; every failure of a
     damaged or foreign file becomes one ``ValueError`` that names the file and what is wrong with it.
 

@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import cast
 
 import gymnasium as gym
 import numpy as np
 import torch
 from sb3_contrib.common.torch_layers import BatchRenorm1d
 from torch import nn
+
+from sb3_apple.common.utils import space_shape
 
 CRITIC_NORMS = ("batch_norm", "batch_renorm", "layer_norm", "none")
 WEIGHT_INITS = ("flax", "torch")
@@ -56,7 +59,7 @@ def dropout(x: torch.Tensor, p: float, training: bool) -> torch.Tensor:
     return x * _keep_mask(x.shape, p, x.device)
 
 
-def _keep_mask(shape: torch.Size, p: float, device: torch.device) -> torch.Tensor:
+def _keep_mask(shape: tuple[int, ...], p: float, device: torch.device) -> torch.Tensor:
     """``1 / (1 - p)`` where an element is kept (probability ``1 - p``), else 0."""
     count = math.prod(shape)
     # random_() on int64 draws from [0, 2^63 - 1]; masking each 16-bit lane to 15 bits keeps all four lanes uniform.
@@ -167,7 +170,8 @@ def flax_initialize(module: nn.Module) -> nn.Module:
     for vit in (layer for layer in module.modules() if isinstance(layer, ViTEncoder)):
         patch = vit.patchify
         variance_scaling_(patch.weight, VIT_INITIALIZER_RANGE**2, math.prod(patch.weight.shape[1:]))
-        nn.init.zeros_(patch.bias)
+        if patch.bias is not None:
+            nn.init.zeros_(patch.bias)
         variance_scaling_(vit.cls_token, VIT_INITIALIZER_RANGE**2, vit.cls_token.shape[-2])
         variance_scaling_(vit.position_embedding, VIT_INITIALIZER_RANGE**2, vit.position_embedding.shape[-2])
     return module
@@ -196,7 +200,7 @@ class ViTEncoder(nn.Module):
 
     def __init__(
         self,
-        image_shape: tuple[int, int, int],
+        image_shape: tuple[int, ...],
         patch_size: int = 8,
         width: int = 32,
         num_layers: int = 4,
@@ -250,11 +254,11 @@ class ObservationEncoder(nn.Module):
         for key in self.keys:
             space = observation_space[key]
             if use_vision_encoder and uses_vision_encoder(space):
-                encoder = ViTEncoder(space.shape, scale_uint8=space.dtype == np.uint8, **(vit_kwargs or {}))
+                encoder = ViTEncoder(space_shape(space), scale_uint8=space.dtype == np.uint8, **(vit_kwargs or {}))
                 self.vision_encoders[key] = encoder
                 self.output_dim += encoder.output_dim
             else:
-                self.output_dim += int(np.prod(space.shape))
+                self.output_dim += int(np.prod(space_shape(space)))
 
     @property
     def has_vision(self) -> bool:
@@ -410,7 +414,7 @@ class CausalTransformer(nn.Module):
         x = self.input_projection(embedding) * math.sqrt(self.model_dim)
         x = x + sinusoidal_encoding(cache[0].shape[2], self.model_dim, embedding.device)[steps]
         for index, block in enumerate(self.blocks):
-            x = block.step(x, cache[2 * index], cache[2 * index + 1], steps)
+            x = cast(PreLNBlock, block).step(x, cache[2 * index], cache[2 * index + 1], steps)
         return x
 
 
@@ -478,6 +482,7 @@ class Backbone(nn.Module):
             layers += [nn.Linear(width, hidden), nn.ReLU()]
             width = hidden
         self.embedding = nn.Sequential(*layers)
+        self.temporal: CausalTransformer | LSTMTemporalModel
         if temporal_model == "transformer":
             self.temporal = CausalTransformer(width, **(transformer_kwargs or {}))
         elif temporal_model == "lstm":

@@ -2,8 +2,26 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import torch
+
+
+def space_shape(space: gym.Space) -> tuple[int, ...]:
+    """The shape of an observation, action or prediction space; spaces without one (Dict, Tuple, Graph, ...) cannot be
+    a step's observation key or a prediction here."""
+    if space.shape is None:
+        raise TypeError(f"Expected a space with a shape (a Box), got {space}.")
+    return space.shape
+
+
+def box_spaces(space: gym.spaces.Dict) -> dict[str, gym.spaces.Box]:
+    """The Box of every key of a Dict observation space (the buffers store Boxes); other spaces are refused."""
+    boxes = {key: value for key, value in space.spaces.items() if isinstance(value, gym.spaces.Box)}
+    if len(boxes) != len(space.spaces):
+        others = {key: value for key, value in space.spaces.items() if key not in boxes}
+        raise TypeError(f"Every observation key must be a Box space; these are not: {others}.")
+    return boxes
 
 
 def masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

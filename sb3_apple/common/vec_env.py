@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import weakref
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -27,16 +28,24 @@ def _find_attribute(env: Any, name: str) -> Any:
     raise AttributeError(name)
 
 
+_PROBES: weakref.WeakKeyDictionary[gym.vector.AsyncVectorEnv, gym.Env] = weakref.WeakKeyDictionary()
+
+
 def _probe(env: gym.vector.AsyncVectorEnv) -> gym.Env:
     """One env of an async vector env's spec, built in this process once: its envs live in worker processes (and
     its ``get_attr`` would call a callable ``loss_fn`` there), so the protocol is read off this one."""
-    if getattr(env, "_apple_probe", None) is None:
+    if env not in _PROBES:
         if env.spec is None:
             raise AttributeError("an AsyncVectorEnv without a spec: build it with gym.make_vec(id, ...)")
         # The vector spec's kwargs add make_vec's own arguments to the registered ones, which make adds itself.
         own = {"num_envs", "vectorization_mode", "vector_kwargs", "wrappers", *gym.spec(env.spec.id).kwargs}
-        env._apple_probe = gym.make(env.spec.id, **{k: v for k, v in env.spec.kwargs.items() if k not in own})
-    return env._apple_probe
+        _PROBES[env] = gym.make(env.spec.id, **{k: v for k, v in env.spec.kwargs.items() if k not in own})
+    return _PROBES[env]
+
+
+def _returning(env: gym.Env) -> Callable[[], gym.Env]:
+    """An env factory that returns an env already built (SyncVectorEnv takes factories)."""
+    return lambda: env
 
 
 def _max_episode_steps(env: Any) -> int | None:
@@ -71,6 +80,9 @@ class ActivePerceptionVecEnv(VecEnv):
     :param max_episode_steps: Episode length bound; read from the env's spec or ``step_limit`` when not given.
     """
 
+    observation_space: gym.spaces.Dict
+    action_space: gym.spaces.Box  # the inner action space
+
     def __init__(self, env: gym.vector.VectorEnv, max_episode_steps: int | None = None):
         self.env = env
         action_space = env.single_action_space
@@ -95,11 +107,12 @@ class ActivePerceptionVecEnv(VecEnv):
         except AttributeError:
             target_space = _find_attribute(env, "prediction_target_space")
         self.target_layout = TargetLayout(self.prediction_space, target_space, self.loss_fn)
-        self.max_episode_steps = max_episode_steps or _max_episode_steps(env)
-        if not self.max_episode_steps:
+        episode_steps = max_episode_steps or _max_episode_steps(env)
+        if not episode_steps:
             raise ValueError(f"Cannot tell the episode length of {env}; pass max_episode_steps=...")
+        self.max_episode_steps: int = episode_steps
         super().__init__(env.num_envs, env.single_observation_space, action_space["action"])
-        self._actions: dict[str, np.ndarray] | None = None
+        self._actions: dict[str, np.ndarray] = {}  # of the step under way
         self._episode_returns = np.zeros(self.num_envs)
         self._episode_lengths = np.zeros(self.num_envs, dtype=np.int64)
 
@@ -120,7 +133,7 @@ class ActivePerceptionVecEnv(VecEnv):
         self._episode_lengths[:] = 0
         return observation
 
-    def step_async(self, actions: dict[str, np.ndarray]) -> None:
+    def step_async(self, actions: dict[str, np.ndarray]) -> None:  # type: ignore[override]  # the protocol's dict
         self._actions = actions
 
     def step_wait(self) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, list[dict]]:
@@ -163,7 +176,8 @@ class ActivePerceptionVecEnv(VecEnv):
         self.env.close()
 
     def render(self, mode: str | None = None) -> np.ndarray | None:
-        return self.env.render()
+        frames: np.ndarray | None = self.env.render()  # type: ignore[assignment]  # ours: one batched array
+        return frames
 
     def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
         return [_find_attribute(self.env, attr_name)] * len(self._get_indices(indices))
@@ -197,12 +211,12 @@ def make_active_perception_vec_env(
     if isinstance(env, gym.vector.VectorEnv):
         return ActivePerceptionVecEnv(env)
     if isinstance(env, gym.Env):
-        return ActivePerceptionVecEnv(gym.vector.SyncVectorEnv([lambda: env]), _max_episode_steps(env))
+        return ActivePerceptionVecEnv(gym.vector.SyncVectorEnv([_returning(env)]), _max_episode_steps(env))
     if isinstance(env, DummyVecEnv):
         # Its sub-envs step in this process, so they can be batched as a gymnasium vector env with the same envs.
         sub_envs = list(env.envs)
         return ActivePerceptionVecEnv(
-            gym.vector.SyncVectorEnv([lambda e=e: e for e in sub_envs]), _max_episode_steps(sub_envs[0])
+            gym.vector.SyncVectorEnv([_returning(e) for e in sub_envs]), _max_episode_steps(sub_envs[0])
         )
     if isinstance(env, VecEnv):
         raise TypeError(

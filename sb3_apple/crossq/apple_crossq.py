@@ -14,7 +14,7 @@ from sb3_apple.common.presets import ApplePreset
 from sb3_apple.crossq.policies import AppleCrossQPolicy
 
 
-class AppleCrossQ(AppleAlgorithm, CrossQ):
+class AppleCrossQ(AppleAlgorithm, CrossQ):  # type: ignore[misc]  # the mixin narrows the policy and replaces train()
     __doc__ = (
         """APPLE-CrossQ (paper, Section "Deriving APPLE-SAC and APPLE-CrossQ"; the Figure results labelled CrossQ).
 

@@ -32,13 +32,13 @@ class AppleGrid(AppleCrossQ):
     trains_critic = False
 
     def __init__(self, env: Any, grid_step_length: float | None = None, **kwargs: Any):
-        self.grid_step_length = grid_step_length
+        self.grid_step_length: float = grid_step_length or 0.0  # 0: read from the env in _setup_model
         super().__init__(env, **kwargs)
 
     def _setup_model(self) -> None:
         super()._setup_model()
         self.grid_position_key = position_key(self.observation_space)
-        if self.grid_step_length is None:
+        if not self.grid_step_length:
             if self.env is None:
                 raise ValueError("AppleGrid needs grid_step_length=... when it has no env to read it from.")
             try:

@@ -89,8 +89,8 @@ class HAM(EpisodicOnPolicyAlgorithm, OnPolicyAlgorithm):
         self.batch_size, self.beta, self.value_coef, self.reward = batch_size, beta, value_coef, reward
         self.schedule_horizon = schedule_horizon
         super().__init__(
-            policy=self.apple_policy_class,
-            env=vec_env,
+            policy=self.apple_policy_class,  # type: ignore[arg-type]  # episodes, not SB3's ActorCriticPolicy
+            env=vec_env,  # type: ignore[arg-type]  # None when SB3's load() builds the model
             learning_rate=ExponentialSchedule(learning_rate, final_learning_rate),
             n_steps=n_steps,
             gamma=gamma,

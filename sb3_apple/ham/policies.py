@@ -29,5 +29,5 @@ class HAMPolicy(ActorValuePolicy):
             **(backbone_kwargs or {}),
         }
         optimizer_kwargs = {"momentum": 0.9, **(optimizer_kwargs or {})}
-        super().__init__(*args, backbone_kwargs=backbone_kwargs, optimizer_class=optimizer_class,
-                         optimizer_kwargs=optimizer_kwargs, **kwargs)
+        super().__init__(*args, backbone_kwargs=backbone_kwargs, optimizer_class=optimizer_class,  # type: ignore[misc]
+                         optimizer_kwargs=optimizer_kwargs, **kwargs)  # (args: SB3's three positional ones)

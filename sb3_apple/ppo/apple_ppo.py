@@ -99,8 +99,8 @@ class ApplePPO(EpisodicOnPolicyAlgorithm, PPO):
         policy_kwargs.setdefault("backbone_kwargs", {"temporal_model": backbone})
         policy_kwargs.setdefault("optimizer_kwargs", {"weight_decay": 1e-4})
         super().__init__(
-            policy=self.apple_policy_class,
-            env=self._adapt_env(env, n_envs or DEFAULT_N_ENVS, env_kwargs),
+            policy=self.apple_policy_class,  # type: ignore[arg-type]  # episodes, not SB3's ActorCriticPolicy
+            env=self._adapt_env(env, n_envs or DEFAULT_N_ENVS, env_kwargs),  # type: ignore[arg-type]  # None: load()
             learning_rate=learning_rate,
             n_steps=n_steps,
             batch_size=batch_size,
@@ -136,7 +136,7 @@ class ApplePPO(EpisodicOnPolicyAlgorithm, PPO):
         mask = batch.mask.float()
         self.policy.set_training_mode(True)
         self._update_learning_rate(policy.optimizer)
-        clip_range = self.clip_range(self._current_progress_remaining)
+        clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]  # a schedule here
 
         # 1. The rollout under the policy that collected it (unchanged since, and without dropout): h for o_0..o_L,
         #    the values V(h_t), the log-probabilities of the actions a_t, and the loss-augmented rewards, which score
@@ -175,7 +175,7 @@ class ApplePPO(EpisodicOnPolicyAlgorithm, PPO):
                 values = policy.values(states)
                 squared_error = (returns[episodes] - values) ** 2
                 if self.clip_range_vf is not None:
-                    clip_vf = self.clip_range_vf(self._current_progress_remaining)
+                    clip_vf = self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
                     clipped = old_values[episodes] + torch.clamp(values - old_values[episodes], -clip_vf, clip_vf)
                     squared_error = torch.maximum(squared_error, (returns[episodes] - clipped) ** 2)
                 value_loss = 0.5 * masked_mean(squared_error, m)
@@ -208,8 +208,8 @@ class ApplePPO(EpisodicOnPolicyAlgorithm, PPO):
             if not continue_training:
                 break
 
-        for name, values in stats.items():
-            self.logger.record(f"train/{name}", float(np.mean(values)))
+        for name, entries in stats.items():
+            self.logger.record(f"train/{name}", float(np.mean(entries)))
         self.logger.record("train/reward_recomputed", float(masked_mean(rewards, mask)))
         _, return_std = masked_statistics(returns, mask)
         _, residual_std = masked_statistics(returns - old_values, mask)

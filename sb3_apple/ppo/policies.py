@@ -17,4 +17,4 @@ class ApplePPOPolicy(ActorValuePolicy):
         backbone_kwargs.setdefault("temporal_model", "transformer")
         for key in ("transformer_kwargs", "vit_kwargs"):
             backbone_kwargs[key] = {"dropout": 0.0, **(backbone_kwargs.get(key) or {})}
-        super().__init__(*args, backbone_kwargs=backbone_kwargs, **kwargs)
+        super().__init__(*args, backbone_kwargs=backbone_kwargs, **kwargs)  # type: ignore[misc]  # args: SB3's three positional ones

@@ -15,7 +15,7 @@ from sb3_apple.common.presets import ApplePreset
 from sb3_apple.sac.policies import AppleSACPolicy
 
 
-class AppleSAC(AppleAlgorithm, SAC):
+class AppleSAC(AppleAlgorithm, SAC):  # type: ignore[misc]  # the mixin narrows the policy and replaces train()
     __doc__ = (
         """APPLE-SAC (paper, Section "Deriving APPLE-SAC and APPLE-CrossQ"; the Figure results labelled SAC).
 
