@@ -181,4 +181,5 @@ class ActivePerceptionBase(_AlgorithmBase):
         return model
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_running_metrics"]
+        # backbone_observation_space is derived from the observation space in _setup_model
+        return [*super()._excluded_save_params(), "_running_metrics", "backbone_observation_space"]
