@@ -16,6 +16,9 @@ temperature step (two after every second critic update), as the authors' code co
   encoder runs.
 
 "env steps/s" is a full learn() loop at the preset's final UTD (CrossQ 3.5, SAC 4.0/1.5), env stepping included.
+"GFLOP/update" is counted by ``torch.utils.flop_counter.FlopCounterMode`` over one policy-delay cycle (critic updates
+with and without their actor round); "GFLOP/s" is that times updates/s, printed beside the rate this machine reaches
+on a 1024^3 fp32 matrix product with the same threads, so that the distance to the limit shows.
 """
 
 from __future__ import annotations
@@ -28,8 +31,10 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 import apple_envs  # noqa: F401  (registers the ids)
 
@@ -51,7 +56,7 @@ def make_env(kind: str) -> str:
     return "CircleSquare-v0" if kind == "glimpse" else "TactileMNIST-v0"
 
 
-def updates_per_second(algorithm: type, kind: str, device: str, seconds: float) -> tuple[float, int, float]:
+def updates_per_second(algorithm: type, kind: str, device: str, seconds: float) -> tuple[float, int, float, float]:
     model = algorithm(make_env(kind), learning_starts=160, device=device, seed=0, buffer_size=20_000)
     model.torch_threads = torch.get_num_threads()  # learn() would set its default (an older tree ignores it)
     model.learn(256)
@@ -68,8 +73,34 @@ def updates_per_second(algorithm: type, kind: str, device: str, seconds: float) 
         count += 10
         if device == "cuda":
             torch.cuda.synchronize()
+    rate = count / (time.perf_counter() - start)
+    gflop = gflop_per_update(model, batch)
     model._train_stats = {}
-    return count / (time.perf_counter() - start), model.batch_size, model.replay_buffer.bytes_per_transition()
+    return rate, model.batch_size, model.replay_buffer.bytes_per_transition(), gflop
+
+
+def gflop_per_update(model: Any, batch: Any) -> float:
+    """Floating-point operations of an update, averaged over one policy-delay cycle (``FlopCounterMode``)."""
+    totals = []
+    for _ in range(model.preset.policy_delay):
+        with FlopCounterMode(display=False) as counter:
+            model._update(batch)
+        totals.append(counter.get_total_flops())
+    return sum(totals) / len(totals) / 1e9
+
+
+def matmul_gflops(device: str, size: int = 1024, seconds: float = 1.0) -> float:
+    """fp32 GFLOP/s of ``size``^3 matrix products on ``device`` (the machine's own ceiling for dense kernels)."""
+    a, b = (torch.randn(size, size, device=device) for _ in range(2))
+    for _ in range(3):
+        a @ b
+    count, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        a @ b
+        count += 1
+    if device == "cuda":
+        torch.cuda.synchronize()
+    return 2 * size**3 * count / (time.perf_counter() - start) / 1e9
 
 
 def env_steps_per_second(algorithm: type, kind: str, device: str, steps: int) -> tuple[float, float]:
@@ -145,22 +176,24 @@ def main() -> None:
         compare_with_baseline(args)
         return
     if args.worker:  # one update measurement, as JSON, for compare_with_baseline
-        rate, _, _ = updates_per_second(TIMED_METHODS[args.methods[0]], args.inputs[0], args.devices[0], args.seconds)
+        rate, _, _, _ = updates_per_second(TIMED_METHODS[args.methods[0]], args.inputs[0], args.devices[0], args.seconds)
         import sb3_apple
 
         print(json.dumps({"updates_per_s": rate, "package": sb3_apple.__file__}))
         return
     print(f"torch {torch.__version__}, {args.threads} CPU threads")
+    for device in args.devices:
+        print(f"{device}: 1024^3 fp32 matrix products at {matmul_gflops(device):.0f} GFLOP/s")
     print(f"{'algorithm':<10} {'input':<8} {'device':<6} {'batch':>9} {'updates/s':>10} {'env steps/s':>12} "
-          f"{'(UTD)':>6} {'B/transition':>13}")
+          f"{'(UTD)':>6} {'GFLOP/update':>13} {'GFLOP/s':>8} {'B/transition':>13}")
     for device in args.devices:
         for name in args.methods:
             for kind in args.inputs:
                 algorithm = TIMED_METHODS[name]
-                rate, batch_size, bytes_per_transition = updates_per_second(algorithm, kind, device, args.seconds)
+                rate, batch_size, bytes_per_transition, gflop = updates_per_second(algorithm, kind, device, args.seconds)
                 env_rate, utd = env_steps_per_second(algorithm, kind, device, args.env_steps)
                 print(f"{name:<10} {kind:<8} {device:<6} {f'{batch_size}x17':>9} {rate:>10.1f} {env_rate:>12.1f} "
-                      f"{utd:>6.2f} {bytes_per_transition:>13.0f}", flush=True)
+                      f"{utd:>6.2f} {gflop:>13.2f} {gflop * rate:>8.1f} {bytes_per_transition:>13.0f}", flush=True)
 
 
 if __name__ == "__main__":
