@@ -109,8 +109,21 @@ def test_a_run_trained_by_another_process_is_refused(tmp_path):
     # a lock left behind by a process that died is taken over
     (run / "lock").write_text(f"{socket.gethostname()}:999999999")
     with run_lock(run):
-        assert (run / "lock").read_text().endswith(str(os.getpid()))
+        assert (run / "lock").read_text().split(":")[1] == str(os.getpid())
     assert not (run / "lock").exists()
+    if not Path("/proc/self/stat").exists():
+        return
+    # ... also when its PID now belongs to another process (here: this one, after a "reboot")
+    (run / "lock").write_text(f"{socket.gethostname()}:{os.getpid()}:another-boot/123")
+    with run_lock(run):
+        pass
+    # while the lock of a process that runs, named by its identity, holds
+    with run_lock(run):
+        held = (run / "lock").read_text()
+        assert held.count(":") == 2 and held.split(":")[2]
+        with pytest.raises(RuntimeError, match="is being trained by"):
+            with run_lock(run):
+                pass
 
 
 @pytest.mark.slow
