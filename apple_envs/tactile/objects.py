@@ -390,6 +390,23 @@ def read_idx(path: str | os.PathLike) -> np.ndarray:
     return np.frombuffer(data, dtype=dtype, offset=header).reshape(shape).astype(dtype.newbyteorder("="))
 
 
+def write_idx(path: str | os.PathLike, array: np.ndarray) -> None:
+    """Write ``array`` as an IDX file (the inverse of :func:`read_idx`), gzipped when ``path`` ends in ``.gz``.
+
+    The IDX type follows the array's dtype (uint8 for MNIST's images and labels); the file appears atomically.
+    """
+    path = Path(path)
+    codes = {dtype.newbyteorder("="): code for code, dtype in IDX_DTYPES.items()}
+    if array.dtype not in codes:
+        raise ValueError(f"IDX has no type for {array.dtype}; use one of {sorted(str(d) for d in codes)}.")
+    big_endian = array.astype(IDX_DTYPES[codes[array.dtype]], copy=False)
+    data = struct.pack(">BBBB", 0, 0, codes[array.dtype], array.ndim) + struct.pack(f">{array.ndim}I", *array.shape)
+    data += np.ascontiguousarray(big_endian).tobytes()
+    temporary = path.with_name(f".{path.name}.tmp")
+    temporary.write_bytes(gzip.compress(data) if path.suffix == ".gz" else data)
+    temporary.replace(path)
+
+
 def _find(folder: Path, name: str) -> Path:
     for candidate in (folder / name, folder / f"{name}.gz"):
         if candidate.exists():
