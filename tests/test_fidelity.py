@@ -268,3 +268,28 @@ def test_attention_dropout_mask_is_shared_over_batch_and_heads(shared):
     torch.testing.assert_close(kept, torch.full_like(kept, 2.0 / steps))  # 1 / (1 - p) times the weight 1 / T
     model = AppleCrossQ("CircleSquare-v0", n_envs=2, seed=0)
     assert all(block.shared_attention_dropout for block in model.policy.backbone.temporal.blocks)
+
+
+@pytest.mark.parametrize("form", ["alpha", "log_alpha"])
+def test_row20_temperature_loss_is_linear_in_alpha(form):
+    """The authors' loss exp(log a) (H - H_target) has the gradient a (H - H_target) in log a; SB3's, H - H_target."""
+    kwargs = {} if form == "alpha" else {"temperature_loss": "log_alpha"}
+    model = AppleSAC("CircleSquare-v0", schedule_horizon=5000, **SMALL, **kwargs)
+    assert model.preset.temperature_loss == form
+    model.learn(96)
+    with torch.no_grad():
+        model.log_ent_coef.fill_(math.log(0.5))
+    gradients = []
+    model.ent_coef_optimizer.step = lambda: gradients.append(model.log_ent_coef.grad.clone())  # keep log a at 0.5
+    model.n_critic_updates = model.preset.policy_delay - 1  # the next update has its actor round
+    model.policy.set_training_mode(True)
+    model._update(model.replay_buffer.sample(4))
+    losses = model._train_stats["ent_coef_loss"]
+    assert len(gradients) == len(losses) == model.preset.actor_steps_per_round
+    for gradient, loss in zip(gradients, losses, strict=True):
+        temperature = 0.5 if form == "alpha" else math.log(0.5)
+        gap = float(loss) / temperature  # H - H_target of that step's actions
+        expected = 0.5 * gap if form == "alpha" else gap
+        assert float(gradient) == pytest.approx(expected, rel=1e-5)
+    with pytest.raises(ValueError, match="temperature_loss must be 'alpha'"):
+        AppleSAC("CircleSquare-v0", temperature_loss="alpha_squared", **SMALL)

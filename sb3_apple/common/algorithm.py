@@ -201,6 +201,9 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
         self.policy = self.policy.to(self.device)
         self.actor, self.critic = self.policy, self.policy  # SB3 expects these aliases
         self.target_entropy = -float(np.prod(policy_action_space.shape))
+        if self.preset.temperature_loss not in ("alpha", "log_alpha"):
+            raise ValueError(f"temperature_loss must be 'alpha' (the authors') or 'log_alpha' (SB3's), got "
+                             f"{self.preset.temperature_loss!r}.")
         # The temperature starts at 1 (log 0) and follows the critic's learning rate, as in the authors' code.
         self.log_ent_coef = torch.zeros(1, device=self.device, requires_grad=True)
         self.ent_coef_optimizer = torch.optim.AdamW(
@@ -483,7 +486,11 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
             self._record("actor_loss", actor_loss)
             self._step(policy.actor_optimizer, actor_loss + prediction_loss)
 
-            entropy_coef_loss = -masked_mean(self.log_ent_coef * (log_prob.detach() + self.target_entropy), mask)
+            # The authors' loss is linear in alpha, so its gradient in log alpha shrinks with alpha: a small
+            # temperature moves more slowly than under SB3's loss, which is linear in log alpha.
+            entropy_gap = masked_mean(-log_prob.detach(), mask) - self.target_entropy
+            temperature = self.log_ent_coef.exp() if self.preset.temperature_loss == "alpha" else self.log_ent_coef
+            entropy_coef_loss = (temperature * entropy_gap).squeeze()
             self._step(self.ent_coef_optimizer, entropy_coef_loss)
             alpha = self.log_ent_coef.exp().detach()
             self._record("ent_coef_loss", entropy_coef_loss)

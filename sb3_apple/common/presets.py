@@ -55,6 +55,9 @@ class ApplePreset:
     # What the learning-rate schedule's progress counts: "updates" (optimizer updates over those of the whole run, the
     # authors' code) or "env_steps" (env steps over the schedule horizon).
     lr_schedule_unit: str = "updates"
+    # The entropy temperature's loss: "alpha", exp(log_alpha) * (H - H_target) (the authors' code, as in the SAC
+    # paper), or "log_alpha", log_alpha * (H - H_target) (SB3's), whose gradient lacks the factor alpha.
+    temperature_loss: str = "alpha"
 
     def override(self, **overrides: Any) -> ApplePreset:
         known = {field.name for field in fields(self)}
