@@ -97,6 +97,7 @@ def plot(env: str, env_dir: Path, methods: list[str], metric: str, paper: PaperC
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
     panels = curve_panels(metric)
     figure, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4), sharey=True, squeeze=False)
@@ -130,6 +131,7 @@ def plot(env: str, env_dir: Path, methods: list[str], metric: str, paper: PaperC
             axis.set_xlim(0, our_last_step * 1.5)
         axis.set_title(f"{env}: {title}")
         axis.set_xlabel("env steps")
+        axis.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1e3:g}K"))  # 6-digit ticks overlap
         axis.grid(alpha=0.3)
     axes[0].set_ylabel(metric)
     axes[-1].legend(fontsize=7)
