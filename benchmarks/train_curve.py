@@ -6,7 +6,7 @@
 Writes ``<out>/curve.csv`` (one row per evaluation: the evaluation metrics on the ``-test`` env when one exists, and
 ``train_*``, the same metrics over the last 100 training episodes), the checkpoint ``<out>/checkpoint.json`` and the
 model and replay buffer (off-policy methods) that it names, TensorBoard logs under ``<out>/tb``, and ``<out>/done``
-when the run has reached ``--steps``.
+(the env steps reached) when the run has reached ``--steps``; a later command with more ``--steps`` continues it.
 """
 
 from __future__ import annotations

@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import ast
 import csv
+import json
+import math
 import os
 import socket
 from collections.abc import Callable, Iterator
@@ -187,9 +189,9 @@ def _train_run(
     algorithm, method_kwargs, env_variant, evaluate_on_variant = METHODS[method]
     train_env = env_variant(env_id) if env_variant else env_id
     eval_env = train_env if evaluate_on_variant else env_id  # the callback evaluates on its test split, if any
-    curve, checkpoint = out / "curve.csv", out / "checkpoint"
-    if (out / "done").exists():
-        return curve
+    curve, checkpoint, done = out / "curve.csv", out / "checkpoint", out / "done"
+    if done.exists() and finished_steps(done, checkpoint) >= steps:
+        return curve  # asking a finished run for more steps continues it from its checkpoint
     model = load_checkpoint(algorithm, checkpoint, tensorboard_log=str(out / "tb"))  # the logs go where --out points
     if model is not None:
         model.set_env(make_active_perception_vec_env(train_env, model.n_envs))
@@ -213,8 +215,18 @@ def _train_run(
     remaining = steps - model.num_timesteps
     if remaining > 0:
         model.learn(remaining, callback=callbacks, reset_num_timesteps=reset, tb_log_name=method)  # ends checkpointed
-    (out / "done").touch()
+    done.write_text(f"{model.num_timesteps}\n")
     return curve
+
+
+def finished_steps(done: Path, checkpoint: Path) -> float:
+    """The env steps that a finished run reached: written in its ``done`` file, for runs finished before that the
+    step of their last checkpoint (``inf`` when neither says)."""
+    text = done.read_text().strip()
+    if text:
+        return int(text)
+    meta = checkpoint.with_suffix(".json")
+    return json.loads(meta.read_text())["step"] if meta.exists() else math.inf
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:

@@ -137,7 +137,16 @@ def test_on_policy_methods_run_and_resume_by_name(method, overrides, tmp_path):
     # whole-episode rollouts overshoot an evaluation point by a few counted steps (the reset steps among them)
     assert [step // 32 for step in steps_of(out / "curve.csv")] == [1, 2]
     assert json.loads((out / "checkpoint.json").read_text())["replay_buffer"] is None
-    (out / "done").unlink()  # ask for more steps: the run resumes from its checkpoint
+    reached = int((out / "done").read_text())
+    assert reached >= 64
+    train_run(method, "CircleSquare-v0", 64, out, eval_every=32, eval_episodes=2, checkpoint_every=32,
+              overrides=overrides)  # finished: nothing to do
+    assert [step // 32 for step in steps_of(out / "curve.csv")] == [1, 2]
+    train_run(method, "CircleSquare-v0", 128, out, eval_every=32, eval_episodes=2, checkpoint_every=32,
+              overrides=overrides)  # more steps: the finished run continues from its checkpoint
+    assert [step // 32 for step in steps_of(out / "curve.csv")] == [1, 2, 3, 4]
+    assert int((out / "done").read_text()) >= 128
+    (out / "done").write_text("")  # a run finished before done held its steps: the checkpoint's step counts
     train_run(method, "CircleSquare-v0", 128, out, eval_every=32, eval_episodes=2, checkpoint_every=32,
               overrides=overrides)
     assert [step // 32 for step in steps_of(out / "curve.csv")] == [1, 2, 3, 4]
@@ -169,7 +178,6 @@ def test_a_run_folder_moved_elsewhere_resumes_with_its_logs_in_the_new_place(tmp
               overrides={"learning_starts": 32, "batch_size": 2})
     moved = tmp_path / "moved"
     first.rename(moved)
-    (moved / "done").unlink()
     train_run("crossq", "CircleSquare-v0", 96, moved, eval_every=32, eval_episodes=2, checkpoint_every=32,
               overrides={"learning_starts": 32, "batch_size": 2})
     assert not first.exists()  # nothing was written into the old folder
