@@ -26,7 +26,12 @@ import numpy as np
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from apple_envs.registration import sparse_id
-from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback, load_checkpoint
+from sb3_apple.common.callbacks import (
+    AppleEvalCallback,
+    AtomicCheckpointCallback,
+    checkpoint_manifest,
+    load_checkpoint,
+)
 from sb3_apple.common.metrics import summarize_episode_metrics
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 from sb3_apple.crossq import AppleCrossQ
@@ -225,8 +230,8 @@ def finished_steps(done: Path, checkpoint: Path) -> float:
     text = done.read_text().strip()
     if text:
         return int(text)
-    meta = checkpoint.with_suffix(".json")
-    return json.loads(meta.read_text())["step"] if meta.exists() else math.inf
+    manifest = checkpoint_manifest(checkpoint)
+    return json.loads(manifest.read_text())["step"] if manifest.exists() else math.inf
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:

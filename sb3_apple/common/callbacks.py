@@ -168,6 +168,12 @@ class AtomicCheckpointCallback(BaseCallback):
         save_checkpoint(self.model, self.path, self.save_replay_buffer)
 
 
+def checkpoint_manifest(path: str | os.PathLike) -> Path:
+    """The manifest ``<path>.json`` of the checkpoint at ``path`` (which has no suffix of its own)."""
+    path = Path(path)
+    return path.with_name(path.name + ".json")
+
+
 def save_checkpoint(model: Any, path: str | os.PathLike, save_replay_buffer: bool = False) -> Path:
     """Write the checkpoint unit that :class:`AtomicCheckpointCallback` describes; returns the manifest's path."""
     path = Path(path)
@@ -178,7 +184,7 @@ def save_checkpoint(model: Any, path: str | os.PathLike, save_replay_buffer: boo
     model.save(path.with_name(stem))  # atomic itself
     if save_replay_buffer:
         manifest["replay_buffer"] = model.save_replay_buffer(path.with_name(f"{stem}_replay_buffer")).name
-    manifest_path = path.with_name(path.name + ".json")
+    manifest_path = checkpoint_manifest(path)
     temporary = manifest_path.with_name(manifest_path.name + ".tmp")
     with temporary.open("w") as file:
         json.dump(manifest, file)
@@ -201,7 +207,7 @@ def load_checkpoint(algorithm: type[ActivePerceptionBase], path: str | os.PathLi
         the model one with ``set_env`` before ``learn``.
     """
     path = Path(path)
-    manifest_path = path.with_name(path.name + ".json")
+    manifest_path = checkpoint_manifest(path)
     if not manifest_path.exists():
         return None
     try:
