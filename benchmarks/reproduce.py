@@ -13,7 +13,8 @@ at the same step. Evaluations sample actions from the policy (the authors' proto
 it has one (``TactileMNIST-v0`` -> ``TactileMNIST-test-v0``: held-out objects, as the paper reports). Outputs, in
 the format of ``shared/reference/apple_paper_curves`` (``x, y_mean, y_std`` over seeds):
 ``<out>/<env>/<method>/{train,eval}_{final,avg}.csv`` and ``eval_{metric}_vec.csv`` (per glance, at the last step),
-``<out>/<env>/curves.png`` and ``.svg`` (ours solid, the paper's dashed), and a summary table on stdout.
+``<out>/<env>/curves.png`` and ``.svg`` (ours solid, dotted where it is a training curve, drawn from the same kind of
+episodes as the paper's curve; the paper's dashed), and a summary table on stdout.
 """
 
 from __future__ import annotations
@@ -55,6 +56,28 @@ def curve_columns(metric: str) -> dict[str, str]:
         return {metric: metric}
     return {f"{prefix}_{kind}": f"{column_prefix}{metric}_{kind}"
             for prefix, column_prefix in (("eval", ""), ("train", "train_")) for kind in ("final", "avg")}
+
+
+def first_paper_curve(
+    paper: PaperCurves, env: str, method: str, names: list[str]
+) -> tuple[str, dict[str, np.ndarray]] | None:
+    """The first of ``names`` that the paper has a curve of for (env, method), with that curve."""
+    for name in names:
+        curve = paper.curve(env, method, name)
+        if curve is not None:
+            return name, curve
+    return None
+
+
+def ours_beside_paper(
+    paper: PaperCurves, env: str, env_dir: Path, method: str, names: list[str]
+) -> tuple[str | None, tuple[str, dict[str, np.ndarray]] | None]:
+    """Which of our curves to draw beside which of the paper's: ours of the same kind of episodes as the paper's
+    (CircleSquare's published curves are of training episodes) where we have it, else the first of ``names`` we
+    have."""
+    found = first_paper_curve(paper, env, method, names)
+    candidates = [found[0], *names] if found else names
+    return next((name for name in candidates if (env_dir / method / f"{name}.csv").exists()), None), found
 
 
 def write_curve(path: Path, x: np.ndarray, values: np.ndarray) -> None:
@@ -110,22 +133,19 @@ def plot(env: str, env_dir: Path, methods: list[str], metric: str, paper: PaperC
     for axis, (title, names) in zip(axes, panels, strict=False):
         for index, method in enumerate(methods):
             color = f"C{index}"
-            for name in names:
-                ours = env_dir / method / f"{name}.csv"
-                if ours.exists():
-                    curve = read_columns(ours)
-                    axis.plot(curve["x"], curve["y_mean"], color=color, label=f"{method} ({name}, ours)",
-                              linestyle=":" if name.startswith("train") else "-")
-                    axis.fill_between(curve["x"], curve["y_mean"] - curve["y_std"], curve["y_mean"] + curve["y_std"],
-                                      color=color, alpha=0.2, linewidth=0)
-                    break
-            for name in names:
-                theirs = paper.curve(env, method, name)
-                if theirs is not None:
-                    axis.plot(theirs["x"], theirs["y_mean"], color=color, linestyle="--", label=f"{method} (paper)")
-                    axis.fill_between(theirs["x"], theirs["y_mean"] - theirs["y_std"],
-                                      theirs["y_mean"] + theirs["y_std"], color=color, alpha=0.1)
-                    break
+            our_name, found = ours_beside_paper(paper, env, env_dir, method, names)
+            if our_name is not None:
+                curve = read_columns(env_dir / method / f"{our_name}.csv")
+                axis.plot(curve["x"], curve["y_mean"], color=color, label=f"{method} ({our_name}, ours)",
+                          linestyle=":" if our_name.startswith("train") else "-")
+                axis.fill_between(curve["x"], curve["y_mean"] - curve["y_std"], curve["y_mean"] + curve["y_std"],
+                                  color=color, alpha=0.2, linewidth=0)
+            if found is not None:
+                paper_name, theirs = found
+                axis.plot(theirs["x"], theirs["y_mean"], color=color, linestyle="--",
+                          label=f"{method} ({paper_name}, paper)")
+                axis.fill_between(theirs["x"], theirs["y_mean"] - theirs["y_std"],
+                                  theirs["y_mean"] + theirs["y_std"], color=color, alpha=0.1)
         if our_last_step:
             # Zoom on the steps we ran, with some of the paper's curve beyond them for context.
             axis.set_xlim(0, our_last_step * 1.5)
@@ -146,7 +166,7 @@ def plot(env: str, env_dir: Path, methods: list[str], metric: str, paper: PaperC
 def summary(env: str, env_dir: Path, methods: list[str], metric: str, paper: PaperCurves) -> list[str]:
     """Ours against the paper's at our last step (the paper's curve interpolated there; "n/a" where the paper has no
     such curve, "no --paper-curves" without the paper's data)."""
-    lines = [f"{'method':<14} {'curve':<12} {'steps':>8} {'ours':>16} {'paper':>16}"]
+    lines = [f"{'method':<14} {'curve':<12} {'steps':>8} {'ours':>16} {'paper':>20}"]
     for method in methods:
         for name in curve_columns(metric):
             ours = env_dir / method / f"{name}.csv"
@@ -154,11 +174,14 @@ def summary(env: str, env_dir: Path, methods: list[str], metric: str, paper: Pap
                 continue
             curve = read_columns(ours)
             step, mean, std = curve["x"][-1], curve["y_mean"][-1], curve["y_std"][-1]
-            theirs = paper.curve(env, method, name) or paper.curve(env, method, name.replace("eval", "train"))
+            found = first_paper_curve(paper, env, method, [name, name.replace("eval", "train")])
             paper_text = "n/a" if paper.folder is not None else "no --paper-curves"
-            if theirs is not None:
-                paper_text = f"{np.interp(step, theirs['x'], theirs['y_mean']):.3f}"
-            lines.append(f"{method:<14} {name:<12} {int(step):>8} {mean:>9.3f} +- {std:.3f} {paper_text:>16}")
+            if found is not None:
+                paper_name, theirs = found
+                # The paper's training curve stands in where it has no evaluation curve; the label says so.
+                paper_text = f"{np.interp(step, theirs['x'], theirs['y_mean']):.3f}" + (
+                    f" ({paper_name})" if paper_name != name else "")
+            lines.append(f"{method:<14} {name:<12} {int(step):>8} {mean:>9.3f} +- {std:.3f} {paper_text:>20}")
     return lines
 
 

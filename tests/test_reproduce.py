@@ -1,5 +1,6 @@
 """benchmarks/reproduce.py: a killed sweep resumes without duplicate points; outputs match the reference format."""
 
+import importlib.util
 import json
 import os
 import signal
@@ -200,3 +201,33 @@ def test_tune_study_continues_in_parallel_and_prints_the_best_preset(tmp_path):
     assert second.returncode == 0, second.stderr
     assert ": 4 trials" in second.stdout  # the same study, continued by two processes
     assert (tmp_path / "study.db").exists() and (tmp_path / "study.png").stat().st_size > 0
+
+
+
+def test_ours_is_set_beside_the_same_kind_of_paper_curve(tmp_path):
+    # CircleSquare's published curves are of training episodes: our training curve is drawn beside them, and the
+    # summary says where our evaluation curve stands against the paper's training curve.
+    spec = importlib.util.spec_from_file_location("reproduce", BENCHMARKS / "reproduce.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    from sb3_apple.experiments import PaperCurves
+
+    paper_dir = tmp_path / "paper" / "CircleSquare-v0" / "crossq"
+    paper_dir.mkdir(parents=True)
+    (paper_dir / "train_final.csv").write_text("x,y_mean,y_std\n0,0.5,0.1\n1000,0.7,0.1\n")
+    (paper_dir / "eval_avg.csv").write_text("x,y_mean,y_std\n0,0.5,0.1\n1000,0.6,0.1\n")
+    env_dir = tmp_path / "ours"
+    (env_dir / "crossq").mkdir(parents=True)
+    for name, value in (("eval_final", 0.9), ("train_final", 0.8), ("eval_avg", 0.7), ("train_avg", 0.6)):
+        (env_dir / "crossq" / f"{name}.csv").write_text(f"x,y_mean,y_std\n0,0.5,0\n1000,{value},0\n")
+    paper = PaperCurves(tmp_path / "paper")
+    final, average = (names for _, names in module.curve_panels("accuracy"))
+    our_name, (paper_name, _) = module.ours_beside_paper(paper, "CircleSquare-v0", env_dir, "crossq", final)
+    assert (our_name, paper_name) == ("train_final", "train_final")
+    our_name, (paper_name, _) = module.ours_beside_paper(paper, "CircleSquare-v0", env_dir, "crossq", average)
+    assert (our_name, paper_name) == ("eval_avg", "eval_avg")  # evaluation where the paper has evaluation
+    (env_dir / "crossq" / "train_final.csv").unlink()  # ours lacks that kind: the first we have
+    assert module.ours_beside_paper(paper, "CircleSquare-v0", env_dir, "crossq", final)[0] == "eval_final"
+    lines = {line.split()[1]: line for line in
+             module.summary("CircleSquare-v0", env_dir, ["crossq"], "accuracy", paper)[1:]}
+    assert lines["eval_final"].endswith("0.700 (train_final)") and lines["eval_avg"].endswith(" 0.600")
