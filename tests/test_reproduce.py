@@ -203,7 +203,6 @@ def test_tune_study_continues_in_parallel_and_prints_the_best_preset(tmp_path):
     assert (tmp_path / "study.db").exists() and (tmp_path / "study.png").stat().st_size > 0
 
 
-
 def test_ours_is_set_beside_the_same_kind_of_paper_curve(tmp_path):
     # CircleSquare's published curves are of training episodes: our training curve is drawn beside them, and the
     # summary says where our evaluation curve stands against the paper's training curve.
