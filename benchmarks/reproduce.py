@@ -174,7 +174,7 @@ def summary(env: str, env_dir: Path, methods: list[str], metric: str, paper: Pap
                 continue
             curve = read_columns(ours)
             step, mean, std = curve["x"][-1], curve["y_mean"][-1], curve["y_std"][-1]
-            found = first_paper_curve(paper, env, method, [name, name.replace("eval", "train")])
+            found = first_paper_curve(paper, env, method, list(dict.fromkeys([name, name.replace("eval", "train")])))
             paper_text = "n/a" if paper.folder is not None else "no --paper-curves"
             if found is not None:
                 paper_name, theirs = found

@@ -1,6 +1,5 @@
 """benchmarks/reproduce.py: a killed sweep resumes without duplicate points; outputs match the reference format."""
 
-import importlib.util
 import json
 import os
 import signal
@@ -203,12 +202,10 @@ def test_tune_study_continues_in_parallel_and_prints_the_best_preset(tmp_path):
     assert (tmp_path / "study.db").exists() and (tmp_path / "study.png").stat().st_size > 0
 
 
-def test_ours_is_set_beside_the_same_kind_of_paper_curve(tmp_path):
+def test_ours_is_set_beside_the_same_kind_of_paper_curve(tmp_path, load_benchmark):
     # CircleSquare's published curves are of training episodes: our training curve is drawn beside them, and the
     # summary says where our evaluation curve stands against the paper's training curve.
-    spec = importlib.util.spec_from_file_location("reproduce", BENCHMARKS / "reproduce.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_benchmark("reproduce")
     from sb3_apple.experiments import PaperCurves
 
     paper_dir = tmp_path / "paper" / "CircleSquare-v0" / "crossq"
