@@ -14,7 +14,9 @@ it has one (``TactileMNIST-v0`` -> ``TactileMNIST-test-v0``: held-out objects, a
 the format of ``shared/reference/apple_paper_curves`` (``x, y_mean, y_std`` over seeds):
 ``<out>/<env>/<method>/{train,eval}_{final,avg}.csv`` and ``eval_{metric}_vec.csv`` (per glance, at the last step),
 ``<out>/<env>/curves.png`` and ``.svg`` (ours solid, dotted where it is a training curve, drawn from the same kind of
-episodes as the paper's curve; the paper's dashed), and a summary table on stdout.
+episodes as the paper's curve; the paper's dashed), and a summary table on stdout. ``--metric correct_label_prob``
+(or any other metric of the runs' ``curve.csv``) files its curves and figure beside those, named with its short name
+(``eval_final_clp.csv``, ``curves_clp.png``).
 """
 
 from __future__ import annotations
@@ -41,20 +43,29 @@ from sb3_apple.experiments import (
 CURVE_METRIC = {"TactileMNISTVolume-v0": "error", "Toolbox-v0": "error", "CircleSquareHideAndSeek-v0": "base_return"}
 # Metrics with one value per evaluation (no final/average, no training twin), filed as <metric>.csv
 SCALAR_METRICS = {"base_return"}
+SHORT_NAMES = {"accuracy": "acc", "correct_label_prob": "clp"}
+# The metrics of the paper's figures keep the reference files' names; the files and figure of any other metric
+# (--metric correct_label_prob: eval_final_clp.csv, curves_clp.png) carry its short name, so both sets coexist.
+FIGURE_METRICS = {"accuracy", *CURVE_METRIC.values()}
+
+
+def file_suffix(metric: str) -> str:
+    return "" if metric in FIGURE_METRICS else f"_{SHORT_NAMES.get(metric, metric)}"
 
 
 def curve_panels(metric: str) -> list[tuple[str, list[str]]]:
     """The plot's panels: a title and the curve names it shows (the first that exists of ours, and of the paper's)."""
     if metric in SCALAR_METRICS:
         return [(metric.replace("_", " "), [metric])]
-    return [(f"{kind} {metric}", [f"eval_{kind}", f"train_{kind}"]) for kind in ("final", "avg")]
+    suffix = file_suffix(metric)
+    return [(f"{kind} {metric}", [f"eval_{kind}{suffix}", f"train_{kind}{suffix}"]) for kind in ("final", "avg")]
 
 
 def curve_columns(metric: str) -> dict[str, str]:
     """Curve name (the reference file's stem) -> the column of our curve.csv that it averages."""
     if metric in SCALAR_METRICS:
         return {metric: metric}
-    return {f"{prefix}_{kind}": f"{column_prefix}{metric}_{kind}"
+    return {f"{prefix}_{kind}{file_suffix(metric)}": f"{column_prefix}{metric}_{kind}"
             for prefix, column_prefix in (("eval", ""), ("train", "train_")) for kind in ("final", "avg")}
 
 
@@ -107,7 +118,7 @@ def aggregate(env_dir: Path, method: str, seeds: list[int], metric: str) -> dict
             written[name] = path
     glance_columns = sorted(k for k in curves[0] if k.startswith(f"{metric}_glance_"))
     if glance_columns:
-        short = {"accuracy": "acc", "correct_label_prob": "clp"}.get(metric, metric)
+        short = SHORT_NAMES.get(metric, metric)
         last = np.stack([[c[k][length - 1] for k in glance_columns] for c in curves])
         path = env_dir / method / f"eval_{short}_vec.csv"
         write_curve(path, np.arange(len(glance_columns), dtype=float), last)
@@ -156,7 +167,7 @@ def plot(env: str, env_dir: Path, methods: list[str], metric: str, paper: PaperC
     axes[0].set_ylabel(metric)
     axes[-1].legend(fontsize=7)
     figure.tight_layout()
-    paths = [env_dir / "curves.png", env_dir / "curves.svg"]
+    paths = [env_dir / f"curves{file_suffix(metric)}.{kind}" for kind in ("png", "svg")]
     for path in paths:
         figure.savefig(path, dpi=120)
     plt.close(figure)
@@ -166,7 +177,7 @@ def plot(env: str, env_dir: Path, methods: list[str], metric: str, paper: PaperC
 def summary(env: str, env_dir: Path, methods: list[str], metric: str, paper: PaperCurves) -> list[str]:
     """Ours against the paper's at our last step (the paper's curve interpolated there; "n/a" where the paper has no
     such curve, "no --paper-curves" without the paper's data)."""
-    lines = [f"{'method':<14} {'curve':<12} {'steps':>8} {'ours':>16} {'paper':>20}"]
+    lines = [f"{'method':<14} {'curve':<16} {'steps':>8} {'ours':>16} {'paper':>20}"]
     for method in methods:
         for name in curve_columns(metric):
             ours = env_dir / method / f"{name}.csv"
@@ -181,7 +192,7 @@ def summary(env: str, env_dir: Path, methods: list[str], metric: str, paper: Pap
                 # The paper's training curve stands in where it has no evaluation curve; the label says so.
                 paper_text = f"{np.interp(step, theirs['x'], theirs['y_mean']):.3f}" + (
                     f" ({paper_name})" if paper_name != name else "")
-            lines.append(f"{method:<14} {name:<12} {int(step):>8} {mean:>9.3f} +- {std:.3f} {paper_text:>20}")
+            lines.append(f"{method:<14} {name:<16} {int(step):>8} {mean:>9.3f} +- {std:.3f} {paper_text:>20}")
     return lines
 
 
@@ -205,6 +216,9 @@ def main() -> None:
     parser.add_argument("--paper-curves", type=Path, default=default_paper_curves(),
                         help="the paper's apple_paper_curves folder, drawn dashed and summarized beside ours "
                              "(default: shared/reference/apple_paper_curves beside this checkout, if it is there)")
+    parser.add_argument("--metric", default=None,
+                        help="the curve.csv metric to average, draw and summarize (default: the paper's for --env, "
+                             "e.g. accuracy; correct_label_prob writes *_clp.csv and curves_clp.png beside it)")
     parser.add_argument("--also", nargs="*", default=[], choices=sorted(METHODS),
                         help="methods aggregated by an earlier command (e.g. with other seeds): drawn and summarized "
                              "beside --methods, not trained")
@@ -236,9 +250,15 @@ def main() -> None:
         for call in run_args:
             train_run(*call)
 
-    metric = CURVE_METRIC.get(args.env, "accuracy")
-    for method in args.methods:
-        aggregate(env_dir, method, args.seeds, metric)
+    metric = args.metric or CURVE_METRIC.get(args.env, "accuracy")
+    written = [aggregate(env_dir, method, args.seeds, metric) for method in args.methods]
+    if not any(written):
+        columns = sorted({column for method in args.methods for seed in args.seeds
+                          for column in read_columns(env_dir / "runs" / method / f"seed_{seed}" / "curve.csv")})
+        metrics = sorted({column.removeprefix("train_").rsplit("_", 1)[0] for column in columns
+                          if column.endswith(("_final", "_avg"))} | (set(columns) & SCALAR_METRICS))
+        raise SystemExit(f"--metric {metric}: no run of {args.methods} has such a column in its curve.csv; "
+                         f"its metrics are {metrics}.")
     shown = [*args.also, *(method for method in args.methods if method not in args.also)]
     plot(args.env, env_dir, shown, metric, paper)
     print("\n".join(summary(args.env, env_dir, shown, metric, paper)))

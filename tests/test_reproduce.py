@@ -227,3 +227,34 @@ def test_ours_is_set_beside_the_same_kind_of_paper_curve(tmp_path, load_benchmar
     lines = {line.split()[1]: line for line in
              module.summary("CircleSquare-v0", env_dir, ["crossq"], "accuracy", paper)[1:]}
     assert lines["eval_final"].endswith("0.700 (train_final)") and lines["eval_avg"].endswith(" 0.600")
+
+
+def test_a_second_metric_is_filed_beside_the_papers_and_a_missing_one_is_named(tmp_path, load_benchmark, monkeypatch):
+    module = load_benchmark("reproduce")
+    from sb3_apple.experiments import PaperCurves
+
+    run = tmp_path / "TactileMNIST-v0" / "runs" / "sac" / "seed_0"
+    run.mkdir(parents=True)
+    columns = [f"{prefix}{metric}_{kind}" for prefix in ("", "train_") for metric in ("accuracy", "correct_label_prob")
+               for kind in ("final", "avg")]
+    (run / "curve.csv").write_text(",".join(["step", *columns]) + "\n1000," + ",".join(["0.5"] * 8) + "\n"
+                                   "2000," + ",".join(["0.5", "0.5", "0.2", "0.15", "0.5", "0.5", "0.1", "0.1"]) + "\n")
+    env_dir = tmp_path / "TactileMNIST-v0"
+    paper = PaperCurves(None)
+    accuracy = module.aggregate(env_dir, "sac", [0], "accuracy")
+    clp = module.aggregate(env_dir, "sac", [0], "correct_label_prob")
+    assert set(accuracy) == {"eval_final", "eval_avg", "train_final", "train_avg"}
+    assert set(clp) == {"eval_final_clp", "eval_avg_clp", "train_final_clp", "train_avg_clp"}
+    assert np.loadtxt(clp["eval_final_clp"], delimiter=",", skiprows=1)[-1, 1] == pytest.approx(0.2)
+    assert np.loadtxt(accuracy["eval_final"], delimiter=",", skiprows=1)[-1, 1] == pytest.approx(0.5)
+    paths = module.plot("TactileMNIST-v0", env_dir, ["sac"], "correct_label_prob", paper)
+    assert [path.name for path in paths] == ["curves_clp.png", "curves_clp.svg"] and paths[0].stat().st_size > 0
+    lines = module.summary("TactileMNIST-v0", env_dir, ["sac"], "correct_label_prob", paper)
+    assert any("eval_final_clp" in line and "0.200" in line for line in lines)
+
+    # a metric the runs do not log: the error names the ones they do
+    monkeypatch.setattr(module, "train_run", lambda *args: None)
+    monkeypatch.setattr(sys, "argv", ["reproduce.py", "--env", "TactileMNIST-v0", "--methods", "sac", "--steps", "2000",
+                                      "--out", str(tmp_path), "--metric", "error"])
+    with pytest.raises(SystemExit, match=r"--metric error: .*\['accuracy', 'correct_label_prob'\]"):
+        module.main()
