@@ -512,3 +512,23 @@ def test_taxim_sensor_renders_the_same_touches():
     env = TactileMNISTVectorEnv(1, max_objects=5, sensor="taxim")
     observation, _ = env.reset(seed=0)
     assert observation["sensor_img"].dtype == np.uint8
+
+
+def test_touch_rate_counts_the_steps_whose_image_shows_contact(load_benchmark):
+    """benchmarks/touch_rate.py: random touches reach the digit on some steps; a policy that drives the sensor into
+    a corner of the plate touches less; an env without a tactile sensor is named."""
+    touch_rate = load_benchmark("touch_rate")
+
+    class Corner:  # a model that always moves the sensor to +x, +y
+        def predict(self, observation, state, episode_start, deterministic=False):
+            count = len(episode_start)
+            return {"action": np.tile(np.float32([1, 1, 0]), (count, 1)),
+                    "prediction": np.zeros((count, 10), np.float32)}, None
+
+    random_rates, random_actions = touch_rate.touch_rates("TactileMNIST-test-v0", None, episodes=16, num_envs=8)
+    corner_rates, corner_actions = touch_rate.touch_rates("TactileMNIST-test-v0", Corner(), episodes=16, num_envs=8)
+    assert 0.2 < random_rates[0] < 0.9 and np.all(np.diff(random_rates) <= 0)  # fewer touches at higher thresholds
+    assert corner_rates[0] < random_rates[0] - 0.2, (corner_rates, random_rates)
+    assert random_actions.shape == corner_actions.shape and random_actions.shape[1] == 3
+    with pytest.raises(SystemExit, match="CircleSquare-v0 has no tactile sensor"):
+        touch_rate.touch_rates("CircleSquare-v0", None, episodes=1)
