@@ -447,7 +447,13 @@ def test_mhsb_snaps_actions_to_the_grid_and_returns_the_table_entry():
     env = MHSBVectorEnv(2)
     observation, _ = env.reset(seed=0)
     np.testing.assert_array_equal(observation["sensor_img"], 0.0)
-    np.testing.assert_array_equal(env.grid_index(np.array([[-1.0, 1.0], [0.02, -0.02]])), [[0, 40], [20, 20]])
+    # the authors' env rounds down (docs/fidelity.md, row 21); the paper's "closest" is snap="nearest"
+    np.testing.assert_array_equal(env.grid_index(np.array([[-1.0, 1.0], [0.02, -0.02], [0.99, 0.04]])),
+                                  [[0, 40], [20, 19], [39, 20]])
+    nearest = MHSBVectorEnv(1, snap="nearest")
+    np.testing.assert_array_equal(nearest.grid_index(np.array([[0.02, -0.02], [0.99, 0.04]])), [[20, 20], [40, 21]])
+    with pytest.raises(ValueError, match="snap='round'"):
+        MHSBVectorEnv(1, snap="round")
     action = {"action": np.array([[-1.0, 1.0], [0.3, -0.6]], np.float32), "prediction": np.zeros((2, 4), np.float32)}
     observation, reward, *_ = env.step(action)
     (i0, j0), (i1, j1) = env.grid_index(action["action"])

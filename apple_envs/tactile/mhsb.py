@@ -111,8 +111,8 @@ class MHSBVectorEnv(ActivePerceptionVectorEnv):
 
     ## Action Space
     ``Dict(action=Box(-1, 1, (2,)), prediction=Box(-inf, inf, (4,)))``: the absolute touch ``(x, phi)``, ``x`` the
-    sensor's position along the block and ``phi`` its angle scaled to [-pi/2, pi/2], each snapped to the nearest of
-    the 41 grid values; and the logits of the four blocks.
+    sensor's position along the block and ``phi`` its angle scaled to [-pi/2, pi/2], each mapped to one of the 41 grid
+    values (``snap``); and the logits of the four blocks.
 
     ## Observation Space
     ``Dict(sensor_img=Box(0, 1, (16, 16), float32), time_step=Box(-1, 1, ()))``: the pressure image of the last touch
@@ -131,6 +131,8 @@ class MHSBVectorEnv(ActivePerceptionVectorEnv):
     :param num_envs: Number of batched sub-envs.
     :param data_file: HAM's ``objects.hdf5``; ``None`` generates the table from the block shapes (the default).
     :param step_limit: Touches per episode.
+    :param snap: How an action picks its grid value: ``"floor"`` (the default) rounds ``(a + 1) / 2 * 40`` down, as
+        the authors' env does; ``"nearest"`` takes the closest one, as the paper's text says (docs/fidelity.md, row 21).
     :param render_mode: ``None`` or ``"rgb_array"``.
     """
 
@@ -141,8 +143,12 @@ class MHSBVectorEnv(ActivePerceptionVectorEnv):
         num_envs: int,
         data_file: str | os.PathLike | None = None,
         step_limit: int = 10,
+        snap: str = "floor",
         render_mode: str | None = None,
     ):
+        if snap not in ("floor", "nearest"):
+            raise ValueError(f"snap={snap!r}: use 'floor' (the authors' env) or 'nearest' (the paper's text).")
+        self.snap = snap
         if data_file is None:
             self.table, self.class_names = _default_table(), list(BLOCK_NAMES)
         else:
@@ -176,9 +182,10 @@ class MHSBVectorEnv(ActivePerceptionVectorEnv):
         self.images[mask] = 0.0
 
     def grid_index(self, inner_action: np.ndarray) -> np.ndarray:
-        """Actions in [-1, 1]^2 -> the nearest ``(position, angle)`` indices of the table."""
+        """Actions in [-1, 1]^2 -> the ``(position, angle)`` indices of the table (``snap``)."""
         sizes = np.array(self.table.shape[1:3])
-        return np.rint((np.clip(inner_action, -1.0, 1.0) + 1.0) / 2.0 * (sizes - 1)).astype(np.int64)
+        scaled = (np.clip(inner_action, -1.0, 1.0) + 1.0) / 2.0 * (sizes - 1)
+        return (np.floor(scaled) if self.snap == "floor" else np.rint(scaled)).astype(np.int64)
 
     def _advance(
         self, inner_action: np.ndarray, prediction: Any, active: np.ndarray
