@@ -5,6 +5,10 @@ The original task is a table of pressure images, one per block and per point of 
 ``x`` in [-1, 1] and angles ``phi`` in [-pi/2, pi/2], recorded in Gazebo; an action picks the nearest point. Here the
 same table is generated from the block shapes with :class:`~apple_envs.tactile.sensor.PressureArray`, or read from
 HAM's own ``objects.hdf5`` (needs ``h5py``: ``pip install sb3-apple[hdf5]``).
+
+The generated table is a far easier task than the recorded one: every touch tells the four blocks apart, so every
+method, HAM included, learns it many times sooner than the paper's curves show (docs/fidelity.md, row 21). Use
+``data_file=`` to compare with the paper.
 """
 
 from __future__ import annotations
