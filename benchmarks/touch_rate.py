@@ -32,13 +32,15 @@ def touch_rates(
     """Run ``episodes`` whole episodes with the model's sampled actions (``model=None``: uniform random ones) and
     return the touch rate at each of :data:`THRESHOLDS` and the actions taken ``(steps, action_dims)``."""
     vector_env = gym.make_vec(env_id, num_envs=num_envs)
-    action_space, prediction_space = (vector_env.single_action_space[key] for key in ("action", "prediction"))
-    generator = np.random.default_rng(seed)
     sensor = getattr(vector_env.unwrapped, "sensor", None)
     if sensor is None:
+        vector_env.close()
         raise SystemExit(f"{env_id} has no tactile sensor (its vector env has no .sensor): touch rates need one.")
-    empty = np.asarray(sensor.empty_image, dtype=np.float32)
-    image_range = 255.0 if np.asarray(sensor.empty_image).dtype == np.uint8 else 1.0
+    empty_image = np.asarray(sensor.empty_image)
+    image_range = 255.0 if empty_image.dtype == np.uint8 else 1.0
+    empty = empty_image.astype(np.float32)
+    action_space, prediction_space = (vector_env.single_action_space[key] for key in ("action", "prediction"))
+    generator = np.random.default_rng(seed)
     env = make_active_perception_vec_env(vector_env)
     env.seed(seed)
     observation = env.reset()
@@ -75,10 +77,11 @@ def main() -> None:
     env_id = evaluation_env_id(args.env)
     print(f"{env_id}, {args.episodes} episodes each; touch = image differs from the empty one by more than")
     print(f"{'policy':<10} " + " ".join(f"{threshold:>6.2f}" for threshold in THRESHOLDS))
-    for name, policy in (("random", None), (args.method, model)):
-        rates, actions = touch_rates(env_id, policy, args.episodes, seed=args.seed)
+    results = {name: touch_rates(env_id, policy, args.episodes, seed=args.seed)
+               for name, policy in (("random", None), (args.method, model))}
+    for name, (rates, _) in results.items():
         print(f"{name:<10} " + " ".join(f"{rate:>6.3f}" for rate in rates))
-    # actions: the model's, the last policy run
+    actions = results[args.method][1]
     print(f"{args.method} actions: mean {np.round(actions.mean(axis=0), 3)}, std {np.round(actions.std(axis=0), 3)} "
           f"(uniform on [-1, 1]: std 0.577)")
 
