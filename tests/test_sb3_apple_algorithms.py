@@ -685,3 +685,30 @@ def test_a_resumed_run_hides_from_tensorboard_what_the_killed_process_logged_aft
     assert len(lives) == 2 and lives[0][0] == []
     assert lives[1][0] == [68]  # TensorBoard drops the first life's events from step 68 on
     assert max(lives[0][1]) > 68 and min(lives[1][1]) > 68
+
+
+def test_predictor_probe_steps_only_the_predictor_and_never_on_the_held_out_episodes(load_benchmark):
+    """benchmarks/predictor_probe.py: the critics and the actor head stay as saved, the prediction head moves, the
+    held-out (newest) episodes are scored but never sampled for an update."""
+    probe = load_benchmark("predictor_probe")
+    model = AppleSAC("CircleSquare-v0", schedule_horizon=5000, **SMALL)
+    model.learn(240)
+    buffer = model.replay_buffer
+    held_out = buffer.newest_finished_slots(4)
+    assert len(held_out) == 4 and buffer.num_episodes > 8
+    fetched, fetch = [], buffer.episodes
+    buffer.episodes = lambda slots: (fetched.append(slots.clone()), fetch(slots))[1]
+    frozen = [*model.policy.critics.parameters(), *model.policy.actor_head.parameters()]
+    frozen_before = [p.detach().clone() for p in frozen]
+    head_before = [p.detach().clone() for p in model.policy.prediction_head.parameters()]
+
+    rows = probe.probe(model, updates=6, eval_every=3, learning_rate=1e-3, holdout=4)
+
+    assert [row["update"] for row in rows] == [0, 3, 6]
+    assert rows[-1]["summed_learning_rate"] == pytest.approx(6e-3)
+    assert all(0 < row["correct_label_prob_final"] < 1 and row["loss_avg"] > 0 for row in rows)
+    assert all(torch.equal(a, b) for a, b in zip(frozen_before, frozen, strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(head_before, model.policy.prediction_head.parameters(), strict=True))
+    assert torch.equal(fetched[0], held_out)  # the scored set ...
+    trained_on = torch.cat(fetched[1:])
+    assert len(trained_on) == 6 * model.batch_size and not torch.isin(trained_on, held_out).any()  # ... never trained on

@@ -339,7 +339,9 @@ def test_replay_buffer_grows_as_episodes_arrive_and_keeps_them(tmp_path):
     stored = buffer.episodes(buffer.finished_slots())
     assert sorted(stored.actions[:, 0, 0].tolist()) == list(range(20))  # nothing lost in a doubling
     assert torch.all(stored.observations["x"] == stored.actions[:, :1, :1])  # rows moved whole
+    assert buffer.episodes(buffer.newest_finished_slots(3)).actions[:, 0, 0].tolist() == [19, 18, 17]
     for index in range(10, 30):  # wraps at the capacity of 40 episodes, and grows no further
         episode(index)
     assert buffer.allocated_episodes == 40 and buffer.num_episodes == 40 - 2  # two slots hold the running episodes
     assert sorted(buffer.episodes(buffer.finished_slots()).actions[:, 0, 0].tolist()) == list(range(22, 60))
+    assert buffer.episodes(buffer.newest_finished_slots(3)).actions[:, 0, 0].tolist() == [59, 58, 57]  # ring order

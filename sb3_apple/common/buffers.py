@@ -320,6 +320,12 @@ class EpisodeReplayBuffer:
         """The slots that hold a finished episode."""
         return torch.nonzero(self.lengths > 0)[:, 0]
 
+    def newest_finished_slots(self, count: int) -> torch.Tensor:
+        """The slots of the ``count`` most recently begun finished episodes, newest first (the ring's claim order)."""
+        finished = self.finished_slots()
+        age = (self._next_slot - 1 - finished) % self._slots_used  # 0: the slot claimed last
+        return finished[torch.argsort(age)][:count]
+
     def sample(self, batch_size: int, generator: torch.Generator | None = None) -> EpisodeBatch:
         """``batch_size`` finished episodes, uniformly with replacement."""
         complete = self.finished_slots()
