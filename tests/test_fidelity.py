@@ -3,6 +3,7 @@
 The tactile action space, loss scale and episode lengths (rows 1-3) are pinned in tests/test_tactile_envs.py.
 """
 
+import copy
 import math
 
 import numpy as np
@@ -241,16 +242,41 @@ def test_circle_square_follows_ap_gym_with_the_paper_text_as_options():
         np.testing.assert_allclose(reward, -penalty - blind_loss, atol=1e-6)
 
 
-def test_row18_critics_value_the_actor_loss_in_evaluation_mode():
+def test_row18_critics_value_the_actor_loss_with_running_input_and_batch_hidden_statistics(tmp_path):
+    """The authors' critic puts its input norms in evaluation mode for the actor loss but calls its hidden-layer
+    norms without the flag, so those normalize by the batch; no running statistic moves. ``"running"`` is torch's
+    convention for every norm."""
     model = AppleCrossQ("CircleSquare-v0", n_envs=2, seed=0)
     policy = model.policy
+    assert model.preset.critic_hidden_norm_statistics == "batch"
+    critic = policy.critics[0]
+    generator = torch.Generator().manual_seed(0)
+    states = 3 * torch.randn(32, policy.backbone.output_dim, generator=generator) + 1
+    actions = torch.rand(32, 2, generator=generator) * 2 - 1
     policy.set_training_mode(True)
+    critic(states, actions)  # one training pass, so that the running statistics are not the initial ones
+    statistics = {name: buffer.clone() for name, buffer in critic.named_buffers()}
     with policy.frozen_critics():
         assert not policy.critics.training and not any(p.requires_grad for p in policy.critics.parameters())
-        running_mean = policy.critics[0].state_norm.running_mean.clone()
-        policy.q_values(torch.randn(8, policy.backbone.output_dim), torch.rand(8, 2))
-        torch.testing.assert_close(policy.critics[0].state_norm.running_mean, running_mean)  # statistics untouched
+        q_batch = critic(states, actions)
+        for name, buffer in critic.named_buffers():
+            torch.testing.assert_close(buffer, statistics[name], msg=f"{name} moved")
     assert policy.critics.training and all(p.requires_grad for p in policy.critics.parameters())
+
+    by_hand = copy.deepcopy(critic).train(True)  # hidden norms by the batch, input norms by running statistics
+    by_hand.state_norm.eval()
+    by_hand.action_norm.eval()
+    torch.testing.assert_close(q_batch, by_hand(states, actions))
+    running = copy.deepcopy(critic).eval()
+    running.hidden_norm_statistics = "running"
+    assert not torch.allclose(q_batch, running(states, actions))  # the two conventions differ
+
+    other = AppleCrossQ("CircleSquare-v0", n_envs=2, seed=0, critic_hidden_norm_statistics="running")
+    other.save(tmp_path / "running")
+    loaded = AppleCrossQ.load(tmp_path / "running")
+    assert all(q.hidden_norm_statistics == "running" for q in loaded.policy.critics)  # kept by save/load
+    with pytest.raises(ValueError, match="hidden_norm_statistics must be one of"):
+        AppleCrossQ("CircleSquare-v0", n_envs=2, seed=0, critic_hidden_norm_statistics="mean")
 
 
 @pytest.mark.parametrize("shared", [True, False])

@@ -179,6 +179,7 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
             "critic_norm": self.preset.critic_norm,
             "critic_input_norm": self.preset.critic_input_norm,
             "critic_skip_connection": self.preset.critic_skip_connection,
+            "critic_hidden_norm_statistics": self.preset.critic_hidden_norm_statistics,
             "lstm_kwargs": {"hidden_dim": self.preset.lstm_hidden_dim},
             "embedding_dims": self.preset.lstm_embedding_dims if self.temporal_model == "lstm" else (),
             "use_target_networks": self.use_target_networks,

@@ -61,6 +61,8 @@ class ApplePolicy(BasePolicy):
     :param critic_norm: Norm of the critics' hidden layers (see :class:`QNetwork`).
     :param critic_input_norm: Norm of the critics' inputs (``None``: ``critic_norm``).
     :param critic_skip_connection: The critics' residual connection.
+    :param critic_hidden_norm_statistics: What the critics' hidden batch norms normalize by outside training (the
+        actor loss): ``"batch"`` (the authors' code) or ``"running"`` (see :class:`QNetwork`).
     :param lstm_kwargs: Arguments of the LSTM (``temporal_model="lstm"``).
     :param embedding_dims: Widths of a ReLU MLP between the per-step encoder and the temporal model.
     :param n_critics: Number of Q-networks.
@@ -92,6 +94,7 @@ class ApplePolicy(BasePolicy):
         critic_norm: str = "batch_renorm",
         critic_input_norm: str | None = None,
         critic_skip_connection: bool = True,
+        critic_hidden_norm_statistics: str = "batch",
         lstm_kwargs: dict[str, Any] | None = None,
         embedding_dims: tuple[int, ...] = (),
         n_critics: int = 2,
@@ -117,6 +120,7 @@ class ApplePolicy(BasePolicy):
         self.critic_norm = critic_norm
         self.critic_input_norm = critic_input_norm
         self.critic_skip_connection = critic_skip_connection
+        self.critic_hidden_norm_statistics = critic_hidden_norm_statistics
         self.lstm_kwargs = lstm_kwargs
         self.embedding_dims = tuple(embedding_dims)
         self.n_critics = n_critics
@@ -145,6 +149,7 @@ class ApplePolicy(BasePolicy):
                 critic_norm,
                 input_norm=critic_input_norm,
                 skip_connection=critic_skip_connection,
+                hidden_norm_statistics=critic_hidden_norm_statistics,
             )
             for _ in range(n_critics)
         )
@@ -175,6 +180,7 @@ class ApplePolicy(BasePolicy):
             critic_norm=self.critic_norm,
             critic_input_norm=self.critic_input_norm,
             critic_skip_connection=self.critic_skip_connection,
+            critic_hidden_norm_statistics=self.critic_hidden_norm_statistics,
             lstm_kwargs=self.lstm_kwargs,
             embedding_dims=self.embedding_dims,
             n_critics=self.n_critics,
@@ -206,8 +212,9 @@ class ApplePolicy(BasePolicy):
 
     @contextlib.contextmanager
     def frozen_critics(self) -> Iterator[None]:
-        """Critics in eval mode (normalization by running statistics) and without weight gradients, for the actor
-        loss, which differentiates the Q-value through the action only."""
+        """Critics in eval mode (input norms by their running statistics, hidden norms as
+        ``critic_hidden_norm_statistics`` says) and without weight gradients, for the actor loss, which
+        differentiates the Q-value through the action only."""
         self.critics.train(False)
         self.critics.requires_grad_(False)
         try:

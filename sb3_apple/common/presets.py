@@ -40,6 +40,9 @@ class ApplePreset:
     critic_norm: str  # of the critics' hidden layers: "batch_norm", "batch_renorm", "layer_norm" or "none"
     critic_input_norm: str | None = None  # of the critics' inputs; None: critic_norm
     critic_skip_connection: bool = True  # the authors' transformer critics have one, their LSTM critics none
+    # What the critics' hidden batch norms normalize by in the actor loss: "batch" (the authors' critic never puts
+    # them in evaluation mode) or "running" (their running statistics, as the input norms do).
+    critic_hidden_norm_statistics: str = "batch"
     max_grad_norm: float = math.inf  # global gradient-norm clipping of every optimizer step (inf: none)
     lstm_hidden_dim: int = 64  # the LSTM ablation's cell (backbone="lstm")
     lstm_embedding_dims: tuple[int, ...] = (64, 64)  # its per-step ReLU MLP before the cell

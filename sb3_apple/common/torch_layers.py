@@ -20,6 +20,7 @@ from torch import nn
 from sb3_apple.common.utils import space_shape
 
 CRITIC_NORMS = ("batch_norm", "batch_renorm", "layer_norm", "none")
+HIDDEN_NORM_STATISTICS = ("batch", "running")
 WEIGHT_INITS = ("flax", "torch")
 # JAX's variance-scaling "truncated_normal" cuts a standard normal at +-2 and divides by this, its standard deviation,
 # so that the kept samples have the requested variance.
@@ -522,6 +523,10 @@ class QNetwork(nn.Module):
     :param input_norm: Of ``h`` and ``a`` (one of ``norm``'s choices; ``None``: the same as ``norm``).
     :param skip_connection: Add the (zero-padded) input to the second hidden layer, as the authors' transformer
         critics do; their LSTM critics have none.
+    :param hidden_norm_statistics: What the hidden layers' batch norms normalize by outside training (in the actor
+        loss): ``"batch"``, the batch at hand, as in the authors' critic (its ``DenseQFunctionBackbone`` calls those
+        norms without the evaluation flag), leaving the running statistics as they were; or ``"running"``, the
+        running statistics (torch's convention, which the input norms follow in either case).
     """
 
     def __init__(
@@ -533,12 +538,18 @@ class QNetwork(nn.Module):
         renorm_warmup_steps: int = 100_000,
         input_norm: str | None = None,
         skip_connection: bool = True,
+        hidden_norm_statistics: str = "batch",
     ):
         super().__init__()
         input_norm = norm if input_norm is None else input_norm
         for name, value in (("norm", norm), ("input_norm", input_norm)):
             if value not in CRITIC_NORMS:
                 raise ValueError(f"{name} must be one of {CRITIC_NORMS}, got {value!r}.")
+        if hidden_norm_statistics not in HIDDEN_NORM_STATISTICS:
+            raise ValueError(
+                f"hidden_norm_statistics must be one of {HIDDEN_NORM_STATISTICS}, got {hidden_norm_statistics!r}."
+            )
+        self.hidden_norm_statistics = hidden_norm_statistics
 
         def make_norm(kind: str, width: int) -> nn.Module:
             if kind == "batch_norm":  # torch's momentum 0.01 is a running-average decay of 0.99
@@ -560,9 +571,25 @@ class QNetwork(nn.Module):
     def forward(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """``(N, state_dim), (N, action_dim)`` -> ``(N,)``."""
         x = torch.cat([self.state_norm(state), self.action_norm(action)], dim=-1)
-        hidden = torch.relu(self.norm1(self.hidden1(x)))
-        hidden = self.norm2(self.hidden2(hidden))
+        hidden = torch.relu(self._hidden_norm(self.norm1, self.hidden1(x)))
+        hidden = self._hidden_norm(self.norm2, self.hidden2(hidden))
         if self.skip_connection:
             # The residual is the input, zero-padded or cut to the hidden width (as in the authors' critic).
             hidden = hidden + nn.functional.pad(x, (0, max(0, self.hidden_dim - self.input_dim)))[:, : self.hidden_dim]
         return self.output(torch.relu(hidden))[:, 0]
+
+    def _hidden_norm(self, norm: nn.Module, x: torch.Tensor) -> torch.Tensor:
+        statistics = dict(norm.named_buffers(recurse=False))
+        if self.training or self.hidden_norm_statistics == "running" or not statistics:
+            return norm(x)
+        # Training-mode normalization by this batch, updating copies of the running statistics that are then
+        # dropped, as the authors' actor loss drops those updates (copies: autograd keeps what the pass read).
+        for name, buffer in statistics.items():
+            setattr(norm, name, buffer.clone())
+        norm.train(True)
+        try:
+            return norm(x)
+        finally:
+            norm.train(False)
+            for name, buffer in statistics.items():
+                setattr(norm, name, buffer)
