@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from sb3_contrib.common.torch_layers import BatchRenorm1d
 from stable_baselines3.common.callbacks import BaseCallback
 
 import apple_envs  # noqa: F401
@@ -18,7 +19,7 @@ from sb3_apple.common.evaluation import evaluate_active_perception
 from sb3_apple.common.policies import bound_log_std
 from sb3_apple.common.presets import get_preset
 from sb3_apple.common.schedules import cumulative_updates, learning_rate_factor
-from sb3_apple.common.torch_layers import ViTEncoder, flax_initialize
+from sb3_apple.common.torch_layers import QNetwork, ViTEncoder, flax_initialize
 from sb3_apple.common.utils import masked_mean
 
 SMALL = dict(learning_starts=64, batch_size=4, n_envs=2, seed=0)
@@ -264,8 +265,8 @@ def test_row18_critics_value_the_actor_loss_with_running_input_and_batch_hidden_
     assert policy.critics.training and all(p.requires_grad for p in policy.critics.parameters())
 
     by_hand = copy.deepcopy(critic).train(True)  # hidden norms by the batch, input norms by running statistics
-    by_hand.state_norm.eval()
-    by_hand.action_norm.eval()
+    for input_norm in (by_hand.state_norm, by_hand.action_norm, by_hand.join_norm):
+        input_norm.eval()
     torch.testing.assert_close(q_batch, by_hand(states, actions))
     running = copy.deepcopy(critic).eval()
     running.hidden_norm_statistics = "running"
@@ -277,6 +278,27 @@ def test_row18_critics_value_the_actor_loss_with_running_input_and_batch_hidden_
     assert all(q.hidden_norm_statistics == "running" for q in loaded.policy.critics)  # kept by save/load
     with pytest.raises(ValueError, match="hidden_norm_statistics must be one of"):
         AppleCrossQ("CircleSquare-v0", n_envs=2, seed=0, critic_hidden_norm_statistics="mean")
+
+
+@pytest.mark.parametrize(
+    ("algorithm", "vision", "backbone", "apart", "joined"),
+    [
+        ("crossq", False, "transformer", torch.nn.BatchNorm1d, torch.nn.BatchNorm1d),  # crossq/base.yaml
+        ("sac", True, "transformer", torch.nn.Identity, BatchRenorm1d),  # transformer_vit.yaml, sac.yaml
+        ("sac", False, "transformer", torch.nn.Identity, torch.nn.Identity),  # transformer_dense.yaml
+        ("crossq", True, "lstm", torch.nn.BatchNorm1d, torch.nn.LayerNorm),  # lstm_vit.yaml over crossq/base.yaml
+    ],
+)
+def test_row18_critic_inputs_are_normalized_apart_and_joined(algorithm, vision, backbone, apart, joined):
+    """The authors' critic normalizes h and a apart (``critic_state_norm``, ``critic_action_hint_norm``), then their
+    concatenation with ``critic_norm``; the residual adds the concatenation from before that norm."""
+    preset = get_preset(algorithm, vision, backbone)
+    critic = QNetwork(6, 3, 16, preset.critic_norm, input_norm=preset.critic_input_norm,
+                      skip_connection=preset.critic_skip_connection)
+    assert type(critic.state_norm) is apart and type(critic.action_norm) is apart
+    assert type(critic.join_norm) is joined
+    if joined is not torch.nn.Identity:  # a scale and a bias per joined feature
+        assert sum(p.numel() for p in critic.join_norm.parameters()) == 2 * (6 + 3)
 
 
 @pytest.mark.parametrize("shared", [True, False])

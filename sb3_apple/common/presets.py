@@ -7,8 +7,9 @@ Where the paper and the authors' configuration differ, we follow the configurati
 
 - AppleCrossQ uses its vision-encoder hyperparameters everywhere, as the paper's text and the authors' configs do
   (the table's "no vis.-enc." column for CrossQ is not what any published run used).
-- The critic of SAC without a vision encoder has no normalization, SAC-ViT uses BatchRenorm and CrossQ BatchNorm
-  (running-average decay 0.99), as the authors' configs set them.
+- The critic of SAC without a vision encoder has no normalization, SAC-ViT uses BatchRenorm (on the joined input and
+  the hidden layers) and CrossQ BatchNorm (running-average decay 0.99; on h and a apart too), as the authors' configs
+  set them.
 - Batch sizes count whole episodes: 8 (32 for SAC without a vision encoder).
 - The learning-rate schedules advance with optimizer updates, and vision buffers hold 1.25M transitions per env, as
   in the authors' code (docs/fidelity.md lists every such choice).
@@ -87,6 +88,7 @@ PRESETS: dict[tuple[str, bool], ApplePreset] = {
     ("sac", True): ApplePreset(
         actor_learning_rate=5e-4, critic_learning_rate=5e-5, lr_schedule="cosine", lr_warmup_fraction=0.15,
         initial_utd=0.25, final_utd=1.5, utd_ramp_fraction=0.4, batch_size=8, critic_norm="batch_renorm",
+        critic_input_norm="none",  # BatchRenorm normalizes the joined input only (sac.yaml's state and action norms)
     ),
     ("crossq", False): _CROSSQ,
     ("crossq", True): _CROSSQ,

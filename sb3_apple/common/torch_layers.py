@@ -514,6 +514,10 @@ class Backbone(nn.Module):
 class QNetwork(nn.Module):
     """``Q(h, a)``: normalized inputs, two hidden layers (with a residual connection by default), ReLU, a scalar output.
 
+    As in the authors' critic, ``h`` and ``a`` are normalized apart (``input_norm``), and their concatenation once more
+    by a norm of the hidden layers' kind (their ``DenseQFunctionBackbone`` normalizes its input); the residual adds
+    the concatenation from before that second norm.
+
     :param state_dim: Width of ``h``.
     :param action_dim: Width of ``a``.
     :param hidden_dim: Width of the hidden layers.
@@ -564,6 +568,7 @@ class QNetwork(nn.Module):
         self.hidden_dim = hidden_dim
         self.skip_connection = skip_connection
         self.state_norm, self.action_norm = make_norm(input_norm, state_dim), make_norm(input_norm, action_dim)
+        self.join_norm = make_norm(norm, self.input_dim)
         self.hidden1, self.norm1 = nn.Linear(self.input_dim, hidden_dim), make_norm(norm, hidden_dim)
         self.hidden2, self.norm2 = nn.Linear(hidden_dim, hidden_dim), make_norm(norm, hidden_dim)
         self.output = nn.Linear(hidden_dim, 1)
@@ -571,7 +576,7 @@ class QNetwork(nn.Module):
     def forward(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """``(N, state_dim), (N, action_dim)`` -> ``(N,)``."""
         x = torch.cat([self.state_norm(state), self.action_norm(action)], dim=-1)
-        hidden = torch.relu(self._hidden_norm(self.norm1, self.hidden1(x)))
+        hidden = torch.relu(self._hidden_norm(self.norm1, self.hidden1(self.join_norm(x))))
         hidden = self._hidden_norm(self.norm2, self.hidden2(hidden))
         if self.skip_connection:
             # The residual is the input, zero-padded or cut to the hidden width (as in the authors' critic).
