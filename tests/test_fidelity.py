@@ -301,6 +301,45 @@ def test_row18_critic_inputs_are_normalized_apart_and_joined(algorithm, vision, 
         assert sum(p.numel() for p in critic.join_norm.parameters()) == 2 * (6 + 3)
 
 
+@pytest.mark.parametrize("algorithm", [AppleCrossQ, AppleSAC])
+def test_row22_rewards_and_next_actions_come_from_the_training_pass_or_one_without_dropout(algorithm, monkeypatch):
+    """The authors' critic step (``compute_targets_in_train_mode: true``) scores the reward's predictions and samples
+    the next actions from its training pass, dropout included; ``target_pass="eval"`` (their ``false``) takes them
+    from a second pass in evaluation mode."""
+    model = algorithm("CircleSquare-v0", schedule_horizon=5000, **SMALL)
+    model.learn(200)
+    assert model.preset.target_pass == "train"
+    policy, batch = model.policy, model.replay_buffer.sample(4)
+    policy.set_training_mode(True)
+    seen: dict[str, list[torch.Tensor]] = {"next": [], "predicted": []}
+    sample_action, predictions = policy.sample_action, model._predictions
+
+    def spy_sample(states, deterministic=False):
+        seen["next"].append(states.detach().clone())
+        return sample_action(states, deterministic)
+
+    def spy_predictions(states, actions):
+        seen["predicted"].append(states.detach().clone())
+        return predictions(states, actions)
+
+    monkeypatch.setattr(policy, "sample_action", spy_sample)
+    monkeypatch.setattr(model, "_predictions", spy_predictions)
+    without_dropout = policy.evaluation_states(batch.observations)
+    model._critic_step(batch, torch.ones(()))
+    assert not torch.allclose(seen["next"][0], without_dropout[:, 1:])  # the training pass: dropout in it
+
+    model.preset = model.preset.override(target_pass="eval")
+    seen["next"].clear()
+    seen["predicted"].clear()
+    without_dropout = policy.evaluation_states(batch.observations)
+    assert policy.backbone.training
+    model._critic_step(batch, torch.ones(()))
+    torch.testing.assert_close(seen["next"][0], without_dropout[:, 1:])
+    torch.testing.assert_close(seen["predicted"][0], without_dropout[:, :-1])
+    with pytest.raises(ValueError, match="target_pass must be"):
+        algorithm("CircleSquare-v0", target_pass="none", **SMALL)
+
+
 @pytest.mark.parametrize("shared", [True, False])
 def test_attention_dropout_mask_is_shared_over_batch_and_heads(shared):
     from sb3_apple.common.torch_layers import attention

@@ -205,6 +205,9 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
         if self.preset.temperature_loss not in ("alpha", "log_alpha"):
             raise ValueError(f"temperature_loss must be 'alpha' (the authors') or 'log_alpha' (SB3's), got "
                              f"{self.preset.temperature_loss!r}.")
+        if self.preset.target_pass not in ("eval", "train"):
+            raise ValueError(f"target_pass must be 'train' (the critic's own pass, the authors' default) or 'eval' (a "
+                             f"pass without dropout), got {self.preset.target_pass!r}.")
         # The temperature starts at 1 (log 0) and follows the critic's learning rate, as in the authors' code.
         self.log_ent_coef = torch.zeros(1, device=self.device, requires_grad=True)
         self.ent_coef_optimizer = torch.optim.AdamW(
@@ -509,8 +512,13 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
             # 2. Recompute the reward with the current prediction head: the prediction from h_t (o_0..o_t) is scored
             #    against targets[:, t], the label of step t, by the env's own loss, weighted by w_t (weights[:, t]).
             # (PURE-RL scores the prediction stored in the action, so the reward is the one the env gave.)
-            rewards = self.loss_augmented_rewards(self._predictions(states, batch.actions), batch)
-            next_actions, next_log_prob = policy.sample_action(next_states)
+            # target_pass="eval" takes these predictions and the next actions from a pass without dropout.
+            if self.preset.target_pass == "eval":
+                target_states = policy.evaluation_states(batch.observations)
+            else:
+                target_states = states_all.detach()
+            rewards = self.loss_augmented_rewards(self._predictions(target_states[:, :-1], batch.actions), batch)
+            next_actions, next_log_prob = policy.sample_action(target_states[:, 1:])
 
         # 3. Critic target: r~_t + gamma (1 - done) (min_j Q_j(h_{t+1}, a') - alpha log pi(a'|h_{t+1})). Only the
         #    steps that exist reach the critics, so padding never enters their normalization statistics.

@@ -210,6 +210,16 @@ class ApplePolicy(BasePolicy):
         critics = self.critics_target if target else self.critics
         return torch.stack([critic(states, actions) for critic in critics])
 
+    def evaluation_states(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The backbone's states from a pass in evaluation mode (no dropout), without gradients."""
+        training = self.backbone.training
+        self.backbone.train(False)
+        try:
+            with torch.no_grad():
+                return self.backbone(observations)
+        finally:
+            self.backbone.train(training)
+
     @contextlib.contextmanager
     def frozen_critics(self) -> Iterator[None]:
         """Critics in eval mode (input norms by their running statistics, hidden norms as

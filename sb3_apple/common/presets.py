@@ -41,6 +41,10 @@ class ApplePreset:
     critic_norm: str  # of the critics' hidden layers: "batch_norm", "batch_renorm", "layer_norm" or "none"
     critic_input_norm: str | None = None  # of the critics' inputs; None: critic_norm
     critic_skip_connection: bool = True  # the authors' transformer critics have one, their LSTM critics none
+    # Which backbone pass the critic step takes the reward's predictions and the next actions from: "train" (the
+    # critic's own training pass, dropout included: the authors' `compute_targets_in_train_mode: true`) or "eval" (a
+    # second pass in evaluation mode, without dropout: their `compute_targets_in_train_mode: false`).
+    target_pass: str = "train"
     # What the critics' hidden batch norms normalize by in the actor loss: "batch" (the authors' critic never puts
     # them in evaluation mode) or "running" (their running statistics, as the input norms do).
     critic_hidden_norm_statistics: str = "batch"
