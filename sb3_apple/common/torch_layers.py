@@ -521,8 +521,8 @@ class QNetwork(nn.Module):
     :param state_dim: Width of ``h``.
     :param action_dim: Width of ``a``.
     :param hidden_dim: Width of the hidden layers.
-    :param norm: Of the hidden layers: ``"batch_norm"`` (torch's, running-average decay 0.99), ``"batch_renorm"``
-        (sb3-contrib's BatchRenorm1d, the same decay), ``"layer_norm"`` or ``"none"``.
+    :param norm: Of the hidden layers and the joined input: ``"batch_norm"`` (torch's, running-average decay 0.99),
+        ``"batch_renorm"`` (sb3-contrib's BatchRenorm1d, the same decay), ``"layer_norm"`` or ``"none"``.
     :param renorm_warmup_steps: Steps during which BatchRenorm behaves as BatchNorm.
     :param input_norm: Of ``h`` and ``a`` (one of ``norm``'s choices; ``None``: the same as ``norm``).
     :param skip_connection: Add the (zero-padded) input to the second hidden layer, as the authors' transformer
