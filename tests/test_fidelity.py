@@ -340,6 +340,30 @@ def test_row22_rewards_and_next_actions_come_from_the_training_pass_or_one_witho
         algorithm("CircleSquare-v0", target_pass="none", **SMALL)
 
 
+def test_row23_crossq_differentiates_the_joint_statistics_through_the_next_states(monkeypatch):
+    """In CrossQ's joint pass only the next half's values are cut from the graph: the critic loss reaches the
+    states h_L, which enter it only as next states, through the BatchNorm statistics (the authors'
+    ``combined_q_evaluation``)."""
+    model = AppleCrossQ("CircleSquare-v0", schedule_horizon=5000, **SMALL)
+    model.learn(200)
+    policy, batch = model.policy, model.replay_buffer.sample(4)
+    policy.set_training_mode(True)
+    gradients = []
+    forward = policy.backbone.forward
+
+    def keeping_gradient(observations):
+        states = forward(observations)
+        if states.requires_grad:
+            states.register_hook(gradients.append)
+        return states
+
+    monkeypatch.setattr(policy.backbone, "forward", keeping_gradient)
+    model._critic_step(batch, torch.ones(()))
+    (gradient,) = gradients  # the critic step's one training pass
+    last = gradient[torch.arange(len(gradient)), batch.mask.sum(dim=1)]
+    assert last.abs().sum() > 0
+
+
 @pytest.mark.parametrize("shared", [True, False])
 def test_attention_dropout_mask_is_shared_over_batch_and_heads(shared):
     from sb3_apple.common.torch_layers import attention

@@ -41,6 +41,10 @@ class AppleCrossQ(AppleAlgorithm, CrossQ):  # type: ignore[misc]  # the mixin na
         valid: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         # One joint pass over [current; next]: the BatchNorm layers see both halves in the same batch statistics.
-        joint = self.policy.q_values(torch.cat([states, next_states.detach()]), torch.cat([actions, next_actions]))
+        # Only the next half's values are cut from the graph (they are the target); its states are not, so the loss
+        # differentiates the statistics through both halves, as the authors' `combined_q_evaluation` does. Cutting
+        # the next states too let the backbone's state norm grow (8 -> 48 in 1.5K env steps on CircleSquare) until
+        # dropout noise saturated the next actions (docs/fidelity.md row 23).
+        joint = self.policy.q_values(torch.cat([states, next_states]), torch.cat([actions, next_actions]))
         num_now = len(states)
         return joint[:, :num_now], joint[:, num_now:].detach()
