@@ -513,10 +513,9 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
             #    against targets[:, t], the label of step t, by the env's own loss, weighted by w_t (weights[:, t]).
             # (PURE-RL scores the prediction stored in the action, so the reward is the one the env gave.)
             # target_pass="eval" takes these predictions and the next actions from a pass without dropout.
-            if self.preset.target_pass == "eval":
-                target_states = policy.evaluation_states(batch.observations)
-            else:
-                target_states = states_all.detach()
+            target_states = (
+                policy.evaluation_states(batch.observations) if self.preset.target_pass == "eval" else states_all
+            )
             rewards = self.loss_augmented_rewards(self._predictions(target_states[:, :-1], batch.actions), batch)
             next_actions, next_log_prob = policy.sample_action(target_states[:, 1:])
 

@@ -584,8 +584,10 @@ class QNetwork(nn.Module):
         return self.output(torch.relu(hidden))[:, 0]
 
     def _hidden_norm(self, norm: nn.Module, x: torch.Tensor) -> torch.Tensor:
+        if self.training or self.hidden_norm_statistics == "running":
+            return norm(x)
         statistics = dict(norm.named_buffers(recurse=False))
-        if self.training or self.hidden_norm_statistics == "running" or not statistics:
+        if not statistics:  # LayerNorm, none: nothing that differs between the modes
             return norm(x)
         # Training-mode normalization by this batch, updating copies of the running statistics that are then
         # dropped, as the authors' actor loss drops those updates (copies: autograd keeps what the pass read).
