@@ -5,8 +5,10 @@
     python examples/record_video.py --train-steps 8000 --schedule-steps 5000000 --env TactileMNIST-v0 \
         --out docs/tactile_mnist_crossq
 
-Each frame is the env's ``render_mode="rgb_array"`` picture: the image, the glimpse (or sensor) and its trail
-coloured by the probability the prediction gave the true label (red 0, green 1), and the current prediction.
+Actions are sampled from the policy, as the evaluations behind our curves and the paper's are (``--deterministic``
+takes the mean action). Each frame is the env's ``render_mode="rgb_array"`` picture: the image, the glimpse (or
+sensor) and its trail coloured by the probability the prediction gave the true label (red 0, green 1), and the
+current prediction.
 """
 
 from __future__ import annotations
@@ -23,16 +25,19 @@ from sb3_apple.common.evaluation import evaluation_env_id
 from sb3_apple.experiments import METHODS, HelpFormatter
 
 
-def record_episodes(model, env_id: str, num_episodes: int, seed: int = 0, hold_frames: int = 2) -> list[np.ndarray]:
-    """Frames of ``num_episodes`` deterministic episodes; the last frame of each is held ``hold_frames`` times."""
+def record_episodes(
+    model, env_id: str, num_episodes: int, seed: int = 0, hold_frames: int = 2, deterministic: bool = False
+) -> list[np.ndarray]:
+    """Frames of ``num_episodes`` episodes; the last frame of each is held ``hold_frames`` times."""
     env = gym.make(env_id, render_mode="rgb_array")
+    model.set_random_seed(seed)  # the sampled actions too, so that a video can be made again
     frames = []
     for episode in range(num_episodes):
         observation, _ = env.reset(seed=seed + episode)
         state, done = None, False
         frames.append(env.render())
         while not done:
-            action, state = model.predict(observation, state, deterministic=True)
+            action, state = model.predict(observation, state, deterministic=deterministic)
             observation, _, terminated, truncated, _ = env.step(action)
             done = terminated or truncated
             if not done:
@@ -53,6 +58,8 @@ def main() -> None:
                              "length keeps a brief run at the schedule's start, e.g. 5000000 for TactileMNIST)")
     parser.add_argument("--episodes", type=int, default=4, help="episodes in the video")
     parser.add_argument("--fps", type=int, default=4, help="frames per second")
+    parser.add_argument("--deterministic", action="store_true",
+                        help="act with the mean action instead of sampling (the evaluation protocol)")
     parser.add_argument("--out", type=Path, required=True, help="path without suffix: writes .mp4 and .gif")
     args = parser.parse_args()
 
@@ -64,7 +71,7 @@ def main() -> None:
                           schedule_horizon=args.schedule_steps or args.train_steps)
         model.learn(args.train_steps, progress_bar=True)
     # Episodes on held-out objects: the -test-v0 twin of the env when there is one.
-    frames = record_episodes(model, evaluation_env_id(args.env), args.episodes)
+    frames = record_episodes(model, evaluation_env_id(args.env), args.episodes, deterministic=args.deterministic)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     imageio.mimsave(args.out.with_suffix(".gif"), frames, duration=1000 / args.fps, loop=0)
     imageio.mimsave(args.out.with_suffix(".mp4"), frames, fps=args.fps, macro_block_size=1)
