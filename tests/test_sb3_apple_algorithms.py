@@ -87,7 +87,8 @@ def test_training_smoke_save_load_and_resume(algorithm, tmp_path):
     model.learn(160)
     assert model.n_critic_updates > 0 and model._n_updates == model.n_critic_updates
     values = model.logger.name_to_value
-    for name in ("train/critic_loss", "train/actor_loss", "train/prediction_loss", "train/ent_coef", "train/utd"):
+    for name in ("train/critic_loss", "train/actor_loss", "train/prediction_loss", "train/ent_coef", "train/entropy",
+                 "train/utd"):
         assert name in values and np.isfinite(values[name]), name
     assert 160 <= model.num_timesteps <= 162 and model.replay_buffer.size() > 0  # counted with the reset steps
 

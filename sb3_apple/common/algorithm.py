@@ -492,12 +492,14 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
 
             # The authors' loss is linear in alpha, so its gradient in log alpha shrinks with alpha: a small
             # temperature moves more slowly than under SB3's loss, which is linear in log alpha.
-            entropy_gap = masked_mean(-log_prob.detach(), mask) - self.target_entropy
+            entropy = masked_mean(-log_prob.detach(), mask)  # a one-sample estimate, as the authors log it
+            entropy_gap = entropy - self.target_entropy
             temperature = self.log_ent_coef.exp() if self.preset.temperature_loss == "alpha" else self.log_ent_coef
             entropy_coef_loss = (temperature * entropy_gap).squeeze()
             self._step(self.ent_coef_optimizer, entropy_coef_loss)
             alpha = self.log_ent_coef.exp().detach()
             self._record("ent_coef_loss", entropy_coef_loss)
+            self._record("entropy", entropy)
 
     def _critic_step(self, batch: EpisodeBatch, alpha: torch.Tensor) -> None:
         """One critic update on ``batch`` (steps 1 to 3 of the update)."""
