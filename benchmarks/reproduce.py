@@ -16,7 +16,10 @@ the format of ``shared/reference/apple_paper_curves`` (``x, y_mean, y_std`` over
 ``<out>/<env>/curves.png`` and ``.svg`` (ours solid, dotted where it is a training curve, drawn from the same kind of
 episodes as the paper's curve; the paper's dashed), and a summary table on stdout. ``--metric correct_label_prob``
 (or any other metric of the runs' ``curve.csv``) files its curves and figure beside those, named with its short name
-(``eval_final_clp.csv``, ``curves_clp.png``).
+(``eval_final_clp.csv``, ``curves_clp.png``). ``--report`` trains nothing: it files, draws and summarizes the runs'
+curves as they stand, runs still in progress included (each seed contributes the points that all share)::
+
+    python benchmarks/reproduce.py --env TactileMNIST-v0 --methods sac rand_act --out runs/tactile --report
 """
 
 from __future__ import annotations
@@ -196,13 +199,31 @@ def summary(env: str, env_dir: Path, methods: list[str], metric: str, paper: Pap
     return lines
 
 
+def train_all(run_args: list[tuple], backend: str, jobs: int) -> None:
+    """Train (or resume) every run of the grid: on a Ray cluster, in ``jobs`` local processes, or one by one."""
+    if backend == "ray":
+        try:
+            import ray
+        except ImportError:
+            raise SystemExit("--backend ray needs Ray: pip install -e .[sweep]") from None
+        ray.init(ignore_reinit_error=True)
+        remote = ray.remote(num_cpus=1)(train_run)
+        ray.get([remote.remote(*call) for call in run_args])
+    elif jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            list(pool.map(train_run, *zip(*run_args, strict=False)))
+    else:
+        for call in run_args:
+            train_run(*call)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--env", default="CircleSquare-v0", help="env id (the paper's figure)")
     parser.add_argument("--methods", nargs="+", default=["crossq"], choices=sorted(METHODS),
                         help="the paper's method names")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0], help="seeds of every method")
-    parser.add_argument("--steps", type=int, required=True, help="env steps per run")
+    parser.add_argument("--steps", type=int, help="env steps per run (needed unless --report)")
     parser.add_argument("--schedule-steps", type=int, default=None,
                         help="horizon of the UTD/LR schedules (default: the paper's run length for --env)")
     parser.add_argument("--out", type=Path, required=True, help="sweep folder (re-running the command resumes it)")
@@ -222,7 +243,11 @@ def main() -> None:
     parser.add_argument("--also", nargs="*", default=[], choices=sorted(METHODS),
                         help="methods aggregated by an earlier command (e.g. with other seeds): drawn and summarized "
                              "beside --methods, not trained")
+    parser.add_argument("--report", action="store_true",
+                        help="train nothing: file, draw and summarize the runs' curves as they stand (running ones too)")
     args = parser.parse_args()
+    if args.steps is None and not args.report:
+        parser.error("--steps is required to train; pass --report to summarize the runs as they stand")
     paper = PaperCurves(args.paper_curves)
     if paper.folder is None:
         print("The paper's curves are not at hand (pass --paper-curves): only ours are drawn and summarized.")
@@ -235,20 +260,8 @@ def main() -> None:
          args.eval_every, args.eval_episodes, args.checkpoint_every, overrides)
         for method, seed in grid
     ]
-    if args.backend == "ray":
-        try:
-            import ray
-        except ImportError:
-            raise SystemExit("--backend ray needs Ray: pip install -e .[sweep]") from None
-        ray.init(ignore_reinit_error=True)
-        remote = ray.remote(num_cpus=1)(train_run)
-        ray.get([remote.remote(*call) for call in run_args])
-    elif args.jobs > 1:
-        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-            list(pool.map(train_run, *zip(*run_args, strict=False)))
-    else:
-        for call in run_args:
-            train_run(*call)
+    if not args.report:
+        train_all(run_args, args.backend, args.jobs)
 
     metric = args.metric or CURVE_METRIC.get(args.env, "accuracy")
     written = [aggregate(env_dir, method, args.seeds, metric) for method in args.methods]

@@ -258,3 +258,29 @@ def test_a_second_metric_is_filed_beside_the_papers_and_a_missing_one_is_named(t
                                       "--out", str(tmp_path), "--metric", "error"])
     with pytest.raises(SystemExit, match=r"--metric error: .*\['accuracy', 'correct_label_prob'\]"):
         module.main()
+
+
+def test_report_summarizes_runs_in_progress_without_training(tmp_path, load_benchmark, monkeypatch, capsys):
+    module = load_benchmark("reproduce")
+    for seed, points in ((0, ["1000,0.5,0.5", "2000,0.7,0.6"]), (1, ["1000,0.3,0.4"])):  # seed 1 is behind
+        run = tmp_path / "CircleSquare-v0" / "runs" / "crossq" / f"seed_{seed}"
+        run.mkdir(parents=True)
+        (run / "curve.csv").write_text("step,accuracy_final,accuracy_avg\n" + "\n".join(points) + "\n")
+
+    def no_training(*args):
+        raise AssertionError("--report must not train")
+
+    monkeypatch.setattr(module, "train_run", no_training)
+    (tmp_path / "paper").mkdir()  # no published curves: the test does not read the shared ones
+    base = ["reproduce.py", "--methods", "crossq", "--seeds", "0", "1", "--out", str(tmp_path), "--paper-curves",
+            str(tmp_path / "paper")]
+    monkeypatch.setattr(sys, "argv", [*base, "--report"])
+    module.main()
+    curve = np.loadtxt(tmp_path / "CircleSquare-v0" / "crossq" / "eval_final.csv", delimiter=",", skiprows=1, ndmin=2)
+    np.testing.assert_allclose(curve, [[1000, 0.4, 0.1]])  # the points both seeds have
+    assert "crossq" in capsys.readouterr().out
+
+    monkeypatch.setattr(sys, "argv", base)  # neither --steps nor --report
+    with pytest.raises(SystemExit):
+        module.main()
+    assert "--steps is required to train; pass --report" in capsys.readouterr().err
