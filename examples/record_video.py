@@ -59,7 +59,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=4, help="episodes in the video")
     parser.add_argument("--fps", type=int, default=4, help="frames per second")
     parser.add_argument("--deterministic", action="store_true",
-                        help="act with the mean action instead of sampling (the evaluation protocol)")
+                        help="act with the mean action instead of sampling as the evaluations do")
     parser.add_argument("--out", type=Path, required=True, help="path without suffix: writes .mp4 and .gif")
     args = parser.parse_args()
 
