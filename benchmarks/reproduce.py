@@ -251,16 +251,15 @@ def main() -> None:
     paper = PaperCurves(args.paper_curves)
     if paper.folder is None:
         print("The paper's curves are not at hand (pass --paper-curves): only ours are drawn and summarized.")
-    schedule_steps = args.schedule_steps or PAPER_STEPS.get(args.env, args.steps)
     env_dir = args.out / args.env
-    overrides = parse_overrides(args.override)
-    grid = [(method, seed) for method in args.methods for seed in args.seeds]
-    run_args = [
-        (method, args.env, args.steps, env_dir / "runs" / method / f"seed_{seed}", seed, schedule_steps,
-         args.eval_every, args.eval_episodes, args.checkpoint_every, overrides)
-        for method, seed in grid
-    ]
     if not args.report:
+        schedule_steps = args.schedule_steps or PAPER_STEPS.get(args.env, args.steps)
+        overrides = parse_overrides(args.override)
+        run_args = [
+            (method, args.env, args.steps, env_dir / "runs" / method / f"seed_{seed}", seed, schedule_steps,
+             args.eval_every, args.eval_episodes, args.checkpoint_every, overrides)
+            for method in args.methods for seed in args.seeds
+        ]
         train_all(run_args, args.backend, args.jobs)
 
     metric = args.metric or CURVE_METRIC.get(args.env, "accuracy")
