@@ -68,12 +68,14 @@ def main() -> None:
         axis.plot(steps, values, marker="o", label=f"{args.method} (ours)")
         paper = paper_curves.curve(args.env, args.method, PAPER_VEC_FILES[metric])  # MHSB-v0: HAMTactileClassification
         if paper is not None:
-            axis.plot(paper["x"], paper["y_mean"], linestyle="--", label=f"{args.method} (paper)")
+            axis.plot(paper["x"], paper["y_mean"], linestyle="--", label=f"{args.method} (paper, final policies)")
         axis.set_xlabel("glances")
         axis.set_ylabel(metric)
         axis.grid(alpha=0.3)
         axis.legend()
-    figure.suptitle(f"{args.env}: final policy, {args.episodes} evaluation episodes")
+    # The paper's per-glance curves are of its fully trained policies; ours may be of any checkpoint, so say which.
+    figure.suptitle(f"{args.env}: {args.method} after {model.num_timesteps:,} env steps, "
+                    f"{args.episodes} evaluation episodes")
     figure.tight_layout()
     figure.savefig(args.out.with_suffix(".png"), dpi=120)
     print(f"wrote {args.out.with_suffix('.csv')} and {args.out.with_suffix('.png')}")
