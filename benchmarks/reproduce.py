@@ -232,6 +232,9 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=200, help="episodes per evaluation")
     parser.add_argument("--checkpoint-every", type=int, default=5000, help="env steps between checkpoints")
     parser.add_argument("--override", nargs="*", default=[], help="preset fields, e.g. learning_starts=1000")
+    parser.add_argument("--env-kwargs", nargs="*", default=[],
+                        help="arguments of every run's training and evaluation envs, e.g. mnist_dir=~/mnist5k "
+                             "(TactileMNIST on MNIST's digits); a run resumes only with the ones it started with")
     parser.add_argument("--backend", choices=["processes", "ray"], default="processes",
                         help="where the runs go: local processes (--jobs) or a Ray cluster")
     parser.add_argument("--paper-curves", type=Path, default=default_paper_curves(),
@@ -254,10 +257,10 @@ def main() -> None:
     env_dir = args.out / args.env
     if not args.report:
         schedule_steps = args.schedule_steps or PAPER_STEPS.get(args.env, args.steps)
-        overrides = parse_overrides(args.override)
+        overrides, env_kwargs = parse_overrides(args.override), parse_overrides(args.env_kwargs)
         run_args = [
             (method, args.env, args.steps, env_dir / "runs" / method / f"seed_{seed}", seed, schedule_steps,
-             args.eval_every, args.eval_episodes, args.checkpoint_every, overrides)
+             args.eval_every, args.eval_episodes, args.checkpoint_every, overrides, env_kwargs)
             for method in args.methods for seed in args.seeds
         ]
         train_all(run_args, args.backend, args.jobs)

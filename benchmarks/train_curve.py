@@ -29,11 +29,14 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=200, help="episodes per evaluation")
     parser.add_argument("--checkpoint-every", type=int, default=5000, help="env steps between checkpoints")
     parser.add_argument("--override", nargs="*", default=[], help="preset fields, e.g. learning_starts=1000")
+    parser.add_argument("--env-kwargs", nargs="*", default=[],
+                        help="arguments of the training and evaluation envs, e.g. mnist_dir=~/mnist5k")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the updates are too small to gain)")
     args = parser.parse_args()
     train_run(
         args.method, args.env, args.steps, args.out, args.seed, args.schedule_steps, args.eval_every,
-        args.eval_episodes, args.checkpoint_every, parse_overrides(args.override), args.threads,
+        args.eval_episodes, args.checkpoint_every, parse_overrides(args.override), parse_overrides(args.env_kwargs),
+        args.threads,
     )
 
 

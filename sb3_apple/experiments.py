@@ -32,6 +32,7 @@ from sb3_apple.common.callbacks import (
     checkpoint_manifest,
     load_checkpoint,
 )
+from sb3_apple.common.evaluation import evaluation_env_id
 from sb3_apple.common.metrics import summarize_episode_metrics
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 from sb3_apple.crossq import AppleCrossQ
@@ -170,12 +171,17 @@ def train_run(
     eval_episodes: int = 200,
     checkpoint_every: int = 5000,
     overrides: dict[str, Any] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
     threads: int = 1,
 ) -> Path:
-    """Train (or resume) one run to ``steps`` env steps; returns its ``curve.csv``."""
+    """Train (or resume) one run to ``steps`` env steps; returns its ``curve.csv``.
+
+    ``env_kwargs`` go to ``gym.make_vec`` for the training and the evaluation envs (e.g. ``{"mnist_dir": ...}`` for
+    TactileMNIST on MNIST's digits); the run keeps them in ``<out>/env_kwargs.json`` and resumes only with the same.
+    """
     with run_lock(out):
         return _train_run(method, env_id, steps, out, seed, schedule_steps, eval_every, eval_episodes,
-                          checkpoint_every, overrides, threads)
+                          checkpoint_every, overrides, env_kwargs or {}, threads)
 
 
 def _train_run(
@@ -189,6 +195,7 @@ def _train_run(
     eval_episodes: int,
     checkpoint_every: int,
     overrides: dict[str, Any] | None,
+    env_kwargs: dict[str, Any],
     threads: int,
 ) -> Path:
     algorithm, method_kwargs, env_variant, evaluate_on_variant = METHODS[method]
@@ -197,13 +204,15 @@ def _train_run(
     curve, checkpoint, done = out / "curve.csv", out / "checkpoint", out / "done"
     if done.exists() and finished_steps(done, checkpoint) >= steps:
         return curve  # asking a finished run for more steps continues it from its checkpoint
+    check_env_kwargs(out, env_kwargs, resuming=checkpoint_manifest(checkpoint).exists())
     model = load_checkpoint(algorithm, checkpoint, tensorboard_log=str(out / "tb"))  # the logs go where --out points
     if model is not None:
-        model.set_env(make_active_perception_vec_env(train_env, model.n_envs))
+        model.set_env(make_active_perception_vec_env(train_env, model.n_envs, env_kwargs))
         reset = False
     else:
         model = algorithm(
             train_env,
+            env_kwargs=env_kwargs,
             schedule_horizon=schedule_steps or steps,
             seed=seed,
             tensorboard_log=str(out / "tb"),
@@ -212,8 +221,9 @@ def _train_run(
         )
         reset = True
     model.torch_threads = threads  # learn() sets it
+    evaluation_env = make_active_perception_vec_env(evaluation_env_id(eval_env), 16, env_kwargs)
     callbacks = [
-        CurveCallback(eval_env, eval_every, eval_episodes, log_path=curve),
+        CurveCallback(evaluation_env, eval_every, eval_episodes, log_path=curve),
         # On-policy methods keep no buffer between rollouts; a resumed run starts a fresh rollout.
         AtomicCheckpointCallback(checkpoint_every, checkpoint, save_replay_buffer=isinstance(model, OffPolicyAlgorithm)),
     ]
@@ -222,6 +232,23 @@ def _train_run(
         model.learn(remaining, callback=callbacks, reset_num_timesteps=reset, tb_log_name=method)  # ends checkpointed
     done.write_text(f"{model.num_timesteps}\n")
     return curve
+
+
+def check_env_kwargs(out: Path, env_kwargs: dict[str, Any], resuming: bool) -> None:
+    """Record a new run's env kwargs in ``<out>/env_kwargs.json``; refuse to resume a run with other ones (its
+    buffer and curve would mix two tasks). Runs from before the file existed were all trained without env kwargs."""
+    path = out / "env_kwargs.json"
+    if resuming:
+        recorded = json.loads(path.read_text()) if path.exists() else {}
+        if recorded != json.loads(json.dumps(env_kwargs)):
+            raise ValueError(
+                f"{out} was trained with env kwargs {recorded}, not {env_kwargs}: pass the same ones "
+                "(--env-kwargs) to resume it, or give the new ones their own --out."
+            )
+    if not resuming or not path.exists():
+        temporary = path.with_name(path.name + ".tmp")
+        temporary.write_text(json.dumps(env_kwargs, sort_keys=True) + "\n")
+        os.replace(temporary, path)
 
 
 def finished_steps(done: Path, checkpoint: Path) -> float:
@@ -235,7 +262,8 @@ def finished_steps(done: Path, checkpoint: Path) -> float:
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:
-    """``["learning_starts=64", "batch_size=4"]`` -> ``{"learning_starts": 64, "batch_size": 4}``."""
+    """``["learning_starts=64", "batch_size=4"]`` -> ``{"learning_starts": 64, "batch_size": 4}`` (a value that is
+    no Python literal, such as a path, stays a string)."""
     overrides = {}
     for pair in pairs:
         key, _, value = pair.partition("=")

@@ -284,3 +284,23 @@ def test_report_summarizes_runs_in_progress_without_training(tmp_path, load_benc
     with pytest.raises(SystemExit):
         module.main()
     assert "--steps is required to train; pass --report" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_env_kwargs_reach_both_envs_and_a_resume_needs_the_same(tmp_path):
+    from sb3_apple.common.callbacks import load_checkpoint
+    from sb3_apple.crossq import AppleCrossQ
+    from sb3_apple.experiments import train_run
+
+    out, small = tmp_path / "run", {"learning_starts": 32, "batch_size": 2}
+    train_run("crossq", "CircleSquare-v0", 64, out, eval_every=64, eval_episodes=2, checkpoint_every=64,
+              overrides=small, env_kwargs={"step_limit": 8})
+    header = (out / "curve.csv").read_text().splitlines()[0].split(",")
+    assert sorted(c for c in header if c.startswith("accuracy_glance_"))[-1] == "accuracy_glance_07"  # evaluation
+    assert load_checkpoint(AppleCrossQ, out / "checkpoint").max_episode_steps == 8  # training
+    with pytest.raises(ValueError, match="step_limit"):
+        train_run("crossq", "CircleSquare-v0", 96, out, eval_every=64, eval_episodes=2, checkpoint_every=64,
+                  overrides=small)
+    train_run("crossq", "CircleSquare-v0", 96, out, eval_every=64, eval_episodes=2, checkpoint_every=64,
+              overrides=small, env_kwargs={"step_limit": 8})
+    assert int((out / "done").read_text()) >= 96
