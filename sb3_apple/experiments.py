@@ -32,7 +32,6 @@ from sb3_apple.common.callbacks import (
     checkpoint_manifest,
     load_checkpoint,
 )
-from sb3_apple.common.evaluation import evaluation_env_id
 from sb3_apple.common.metrics import summarize_episode_metrics
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 from sb3_apple.crossq import AppleCrossQ
@@ -221,9 +220,8 @@ def _train_run(
         )
         reset = True
     model.torch_threads = threads  # learn() sets it
-    evaluation_env = make_active_perception_vec_env(evaluation_env_id(eval_env), 16, env_kwargs)
     callbacks = [
-        CurveCallback(evaluation_env, eval_every, eval_episodes, log_path=curve),
+        CurveCallback(eval_env, eval_every, eval_episodes, env_kwargs=env_kwargs, log_path=curve),
         # On-policy methods keep no buffer between rollouts; a resumed run starts a fresh rollout.
         AtomicCheckpointCallback(checkpoint_every, checkpoint, save_replay_buffer=isinstance(model, OffPolicyAlgorithm)),
     ]

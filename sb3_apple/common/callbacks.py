@@ -25,6 +25,7 @@ class AppleEvalCallback(BaseCallback):
     :param eval_freq: Env steps (summed over training envs) between evaluations.
     :param num_episodes: Episodes per evaluation.
     :param n_envs: Parallel evaluation envs when ``eval_env`` is an id.
+    :param env_kwargs: Arguments of ``gym.make_vec`` when ``eval_env`` is an id (e.g. ``{"mnist_dir": ...}``).
     :param deterministic: Act with the mean action; the default samples actions, the authors' evaluation protocol.
     :param log_path: Optional CSV file that receives one row per evaluation.
     :param seed: Seeds each evaluation (envs and action sampling) from this and the env step, so that same-seed runs
@@ -39,6 +40,7 @@ class AppleEvalCallback(BaseCallback):
         eval_freq: int = 10_000,
         num_episodes: int = 100,
         n_envs: int = 16,
+        env_kwargs: dict[str, Any] | None = None,
         deterministic: bool = False,
         log_path: str | os.PathLike | None = None,
         seed: int | None = None,
@@ -46,7 +48,7 @@ class AppleEvalCallback(BaseCallback):
     ):
         super().__init__(verbose)
         env_id = evaluation_env_id(eval_env) if isinstance(eval_env, str) else eval_env
-        self.eval_env = make_active_perception_vec_env(env_id, n_envs)
+        self.eval_env = make_active_perception_vec_env(env_id, n_envs, env_kwargs)
         self.eval_freq = eval_freq
         self.num_episodes = num_episodes
         self.deterministic = deterministic
