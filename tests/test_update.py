@@ -4,6 +4,7 @@ while the actor loss is taken."""
 
 import pytest
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from sb3_apple import AppleCrossQ, AppleSAC
 from sb3_apple.common.utils import flat
@@ -117,3 +118,15 @@ def test_the_temperature_step_moves_log_alpha_against_the_entropy_gap(monkeypatc
     # against its sign, after the decoupled weight decay.
     assert model.target_entropy == -2.0
     torch.testing.assert_close(model.log_ent_coef.detach(), torch.tensor([0.2 * (1 - lr * decay) - lr]))
+
+
+@pytest.mark.slow  # trains a few episodes first
+@pytest.mark.parametrize("algorithm", [AppleCrossQ, AppleSAC])
+def test_an_update_runs_under_torch_flop_counter(algorithm):
+    """benchmarks/update_throughput.py counts an update's FLOPs with FlopCounterMode, whose module tracker hooks the
+    autograd graph of every module input: a target computed from a no-grad view of the training pass broke it."""
+    model = _filled(algorithm)
+    model.policy.set_training_mode(True)
+    with FlopCounterMode(display=False) as counter:
+        model._update(model.replay_buffer.sample(4))
+    assert counter.get_total_flops() > 0

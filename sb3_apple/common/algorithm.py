@@ -515,8 +515,10 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
             #    against targets[:, t], the label of step t, by the env's own loss, weighted by w_t (weights[:, t]).
             # (PURE-RL scores the prediction stored in the action, so the reward is the one the env gave.)
             # target_pass="eval" takes these predictions and the next actions from a pass without dropout.
+            # Detached, so that its views carry no autograd history either: a no-grad view of a tensor that requires
+            # grad has no grad_fn, which torch's module tracker (FlopCounterMode, profilers) rejects.
             target_states = (
-                policy.evaluation_states(batch.observations) if self.preset.target_pass == "eval" else states_all
+                policy.evaluation_states(batch.observations) if self.preset.target_pass == "eval" else states_all.detach()
             )
             rewards = self.loss_augmented_rewards(self._predictions(target_states[:, :-1], batch.actions), batch)
             next_actions, next_log_prob = policy.sample_action(target_states[:, 1:])
