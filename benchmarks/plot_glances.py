@@ -16,7 +16,9 @@ import numpy as np
 
 from sb3_apple.common.evaluation import evaluate_active_perception, evaluation_env_id
 from sb3_apple.common.vec_env import make_active_perception_vec_env
-from sb3_apple.experiments import METHODS, HelpFormatter, PaperCurves, default_paper_curves
+from sb3_apple.experiments.cli import HelpFormatter
+from sb3_apple.experiments.methods import METHODS
+from sb3_apple.experiments.paper import default_paper_curves, PaperCurves
 
 # The paper's per-glance curves of the final policy, by metric (looked up with the names reproduce.py uses)
 PAPER_VEC_FILES = {"accuracy": "eval_acc_vec", "correct_label_prob": "eval_clp_vec"}

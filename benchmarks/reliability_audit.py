@@ -44,7 +44,7 @@ import apple_envs
 from apple_envs.fuzz import malformed_actions
 from sb3_apple import AppleCrossQ
 from sb3_apple.common.callbacks import load_checkpoint
-from sb3_apple.experiments import HelpFormatter
+from sb3_apple.experiments.cli import HelpFormatter
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 SLOW_STEP_SECONDS = 10.0  # a step slower than this counts as a hang

@@ -31,16 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_apple.experiments import (
-    METHODS,
-    PAPER_STEPS,
-    HelpFormatter,
-    PaperCurves,
-    default_paper_curves,
-    parse_overrides,
-    read_columns,
-    train_run,
-)
+from sb3_apple.experiments.cli import HelpFormatter, parse_overrides
+from sb3_apple.experiments.methods import METHODS
+from sb3_apple.experiments.paper import PAPER_STEPS, default_paper_curves, PaperCurves, read_columns
+from sb3_apple.experiments.training import train_run
 
 # Which metric each env's curves show
 CURVE_METRIC = {"TactileMNISTVolume-v0": "error", "Toolbox-v0": "error", "CircleSquareHideAndSeek-v0": "base_return"}

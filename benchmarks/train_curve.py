@@ -14,7 +14,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sb3_apple.experiments import METHODS, HelpFormatter, parse_overrides, train_run
+from sb3_apple.experiments.cli import HelpFormatter, parse_overrides
+from sb3_apple.experiments.methods import METHODS
+from sb3_apple.experiments.training import train_run
 
 
 def main() -> None:

@@ -27,7 +27,8 @@ import numpy as np
 
 from apple_envs import CrossEntropyLoss
 from sb3_apple.common.callbacks import AppleEvalCallback
-from sb3_apple.experiments import METHODS, HelpFormatter, parse_overrides
+from sb3_apple.experiments.cli import HelpFormatter, parse_overrides
+from sb3_apple.experiments.methods import METHODS
 
 try:
     import optuna

@@ -22,7 +22,8 @@ import numpy as np
 
 import apple_envs  # noqa: F401  (registers the ids)
 from sb3_apple.common.evaluation import evaluation_env_id
-from sb3_apple.experiments import METHODS, HelpFormatter
+from sb3_apple.experiments.cli import HelpFormatter
+from sb3_apple.experiments.methods import METHODS
 
 
 def record_episodes(

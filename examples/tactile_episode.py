@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 import apple_envs  # noqa: F401  (registers the ids)
-from sb3_apple.experiments import HelpFormatter
+from sb3_apple.experiments.cli import HelpFormatter
 
 ENV_IDS = ["TactileMNIST-v0", "TactileMNISTVolume-v0", "Toolbox-v0"]
 

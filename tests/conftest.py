@@ -1,4 +1,3 @@
-import importlib.util
 import os
 import shutil
 import tempfile
@@ -62,16 +61,3 @@ def cifar_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
         _write_cifar10_binary(folder / name, images, rng.integers(0, 10, size=CIFAR_RECORDS_PER_FILE))
     monkeypatch.setenv("APPLE_DATA_DIR", str(tmp_path))
     return folder
-
-
-@pytest.fixture
-def load_benchmark():
-    """Import a script of ``benchmarks/`` (not a package) by name, to test its functions."""
-
-    def load(name: str):
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py")
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        return module
-
-    return load

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from helpers import SMALL
 from sb3_contrib.common.torch_layers import BatchRenorm1d
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -20,8 +21,6 @@ from sb3_apple.common.policies import bound_log_std
 from sb3_apple.common.presets import get_preset
 from sb3_apple.common.schedules import cumulative_updates, learning_rate_factor
 from sb3_apple.common.torch_layers import QNetwork, ViTEncoder, flax_initialize
-
-SMALL = dict(learning_starts=64, batch_size=4, n_envs=2, seed=0)
 
 
 def _parameters(module: torch.nn.Module) -> list[torch.Tensor]:
@@ -142,7 +141,7 @@ def test_row09_env_steps_count_the_reset_step(count_reset_steps):
 
 
 def test_row10_vision_buffer_holds_1_25m_per_env_or_the_whole_run(monkeypatch):
-    import sb3_apple.common.algorithm as algorithm_module
+    import sb3_apple.common.off_policy as algorithm_module
 
     assert get_preset("crossq", has_vision=True).vision_buffer_size_per_env == 1_250_000
     model = AppleCrossQ("TactileMNIST-v0", n_envs=2, seed=0, env_kwargs={"max_objects": 10})
@@ -374,7 +373,7 @@ def test_row23_crossq_differentiates_the_joint_statistics_through_the_next_state
 
 @pytest.mark.parametrize("shared", [True, False])
 def test_attention_dropout_mask_is_shared_over_batch_and_heads(shared):
-    from sb3_apple.common.torch_layers import attention
+    from sb3_apple.common.attention import attention
 
     torch.manual_seed(0)
     steps = 6
@@ -410,5 +409,5 @@ def test_row20_temperature_loss_is_linear_in_alpha(form):
         gap = float(loss) / temperature  # H - H_target of that step's actions
         expected = 0.5 * gap if form == "alpha" else gap
         assert float(gradient) == pytest.approx(expected, rel=1e-5)
-    with pytest.raises(ValueError, match="temperature_loss must be 'alpha'"):
+    with pytest.raises(ValueError, match=r"temperature_loss must be one of \('alpha', 'log_alpha'\)"):
         AppleSAC("apple_envs/CircleSquare-v0", temperature_loss="alpha_squared", **SMALL)

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from benchmarks import reproduce as reproduce_script
+
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 TINY = ["--eval-every", "64", "--eval-episodes", "4", "--checkpoint-every", "64",
         "--override", "learning_starts=64", "batch_size=2"]
@@ -89,7 +91,7 @@ def test_plot_glances(tmp_path):
 
 
 def test_paper_curves_of_mhsb_are_found_under_the_papers_name(tmp_path):
-    from sb3_apple.experiments import PaperCurves
+    from sb3_apple.experiments.paper import PaperCurves
 
     folder = tmp_path / "HAMTactileClassification-v0" / "crossq"
     folder.mkdir(parents=True)
@@ -102,7 +104,7 @@ def test_paper_curves_of_mhsb_are_found_under_the_papers_name(tmp_path):
 
 
 def test_a_run_trained_by_another_process_is_refused(tmp_path):
-    from sb3_apple.experiments import run_lock
+    from sb3_apple.experiments.lock import run_lock
 
     run = tmp_path / "run"
     with run_lock(run):
@@ -132,7 +134,7 @@ def test_a_run_trained_by_another_process_is_refused(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("method, overrides", [("ppo", {"n_steps": 16, "batch_size": 2}), ("ham", {"batch_size": 4})])
 def test_on_policy_methods_run_and_resume_by_name(method, overrides, tmp_path):
-    from sb3_apple.experiments import train_run
+    from sb3_apple.experiments.training import train_run
 
     out = tmp_path / method
     train_run(method, "CircleSquare-v0", 64, out, eval_every=32, eval_episodes=2, checkpoint_every=32,
@@ -180,7 +182,7 @@ def test_hide_and_seek_curves_are_base_returns_with_the_no_pred_ablation(tmp_pat
 
 @pytest.mark.slow
 def test_a_run_folder_moved_elsewhere_resumes_with_its_logs_in_the_new_place(tmp_path):
-    from sb3_apple.experiments import train_run
+    from sb3_apple.experiments.training import train_run
 
     first = tmp_path / "first"
     train_run("crossq", "CircleSquare-v0", 64, first, eval_every=32, eval_episodes=2, checkpoint_every=32,
@@ -211,11 +213,10 @@ def test_tune_study_continues_in_parallel_and_prints_the_best_preset(tmp_path):
     assert (tmp_path / "study.db").exists() and (tmp_path / "study.png").stat().st_size > 0
 
 
-def test_ours_is_set_beside_the_same_kind_of_paper_curve(tmp_path, load_benchmark):
+def test_ours_is_set_beside_the_same_kind_of_paper_curve(tmp_path):
     # CircleSquare's published curves are of training episodes: our training curve is drawn beside them, and the
     # summary says where our evaluation curve stands against the paper's training curve.
-    module = load_benchmark("reproduce")
-    from sb3_apple.experiments import PaperCurves
+    from sb3_apple.experiments.paper import PaperCurves
 
     paper_dir = tmp_path / "paper" / "CircleSquare-v0" / "crossq"
     paper_dir.mkdir(parents=True)
@@ -226,21 +227,20 @@ def test_ours_is_set_beside_the_same_kind_of_paper_curve(tmp_path, load_benchmar
     for name, value in (("eval_final", 0.9), ("train_final", 0.8), ("eval_avg", 0.7), ("train_avg", 0.6)):
         (env_dir / "crossq" / f"{name}.csv").write_text(f"x,y_mean,y_std\n0,0.5,0\n1000,{value},0\n")
     paper = PaperCurves(tmp_path / "paper")
-    final, average = (names for _, names in module.curve_panels("accuracy"))
-    our_name, (paper_name, _) = module.ours_beside_paper(paper, "CircleSquare-v0", env_dir, "crossq", final)
+    final, average = (names for _, names in reproduce_script.curve_panels("accuracy"))
+    our_name, (paper_name, _) = reproduce_script.ours_beside_paper(paper, "CircleSquare-v0", env_dir, "crossq", final)
     assert (our_name, paper_name) == ("train_final", "train_final")
-    our_name, (paper_name, _) = module.ours_beside_paper(paper, "CircleSquare-v0", env_dir, "crossq", average)
+    our_name, (paper_name, _) = reproduce_script.ours_beside_paper(paper, "CircleSquare-v0", env_dir, "crossq", average)
     assert (our_name, paper_name) == ("eval_avg", "eval_avg")  # evaluation where the paper has evaluation
     (env_dir / "crossq" / "train_final.csv").unlink()  # ours lacks that kind: the first we have
-    assert module.ours_beside_paper(paper, "CircleSquare-v0", env_dir, "crossq", final)[0] == "eval_final"
+    assert reproduce_script.ours_beside_paper(paper, "CircleSquare-v0", env_dir, "crossq", final)[0] == "eval_final"
     lines = {line.split()[1]: line for line in
-             module.summary("CircleSquare-v0", env_dir, ["crossq"], "accuracy", paper)[1:]}
+             reproduce_script.summary("CircleSquare-v0", env_dir, ["crossq"], "accuracy", paper)[1:]}
     assert lines["eval_final"].endswith("0.700 (train_final)") and lines["eval_avg"].endswith(" 0.600")
 
 
-def test_a_second_metric_is_filed_beside_the_papers_and_a_missing_one_is_named(tmp_path, load_benchmark, monkeypatch):
-    module = load_benchmark("reproduce")
-    from sb3_apple.experiments import PaperCurves
+def test_a_second_metric_is_filed_beside_the_papers_and_a_missing_one_is_named(tmp_path, monkeypatch):
+    from sb3_apple.experiments.paper import PaperCurves
 
     run = tmp_path / "TactileMNIST-v0" / "runs" / "sac" / "seed_0"
     run.mkdir(parents=True)
@@ -250,27 +250,26 @@ def test_a_second_metric_is_filed_beside_the_papers_and_a_missing_one_is_named(t
                                    "2000," + ",".join(["0.5", "0.5", "0.2", "0.15", "0.5", "0.5", "0.1", "0.1"]) + "\n")
     env_dir = tmp_path / "TactileMNIST-v0"
     paper = PaperCurves(None)
-    accuracy = module.aggregate(env_dir, "sac", [0], "accuracy")
-    clp = module.aggregate(env_dir, "sac", [0], "correct_label_prob")
+    accuracy = reproduce_script.aggregate(env_dir, "sac", [0], "accuracy")
+    clp = reproduce_script.aggregate(env_dir, "sac", [0], "correct_label_prob")
     assert set(accuracy) == {"eval_final", "eval_avg", "train_final", "train_avg"}
     assert set(clp) == {"eval_final_clp", "eval_avg_clp", "train_final_clp", "train_avg_clp"}
     assert np.loadtxt(clp["eval_final_clp"], delimiter=",", skiprows=1)[-1, 1] == pytest.approx(0.2)
     assert np.loadtxt(accuracy["eval_final"], delimiter=",", skiprows=1)[-1, 1] == pytest.approx(0.5)
-    paths = module.plot("TactileMNIST-v0", env_dir, ["sac"], "correct_label_prob", paper)
+    paths = reproduce_script.plot("TactileMNIST-v0", env_dir, ["sac"], "correct_label_prob", paper)
     assert [path.name for path in paths] == ["curves_clp.png", "curves_clp.svg"] and paths[0].stat().st_size > 0
-    lines = module.summary("TactileMNIST-v0", env_dir, ["sac"], "correct_label_prob", paper)
+    lines = reproduce_script.summary("TactileMNIST-v0", env_dir, ["sac"], "correct_label_prob", paper)
     assert any("eval_final_clp" in line and "0.200" in line for line in lines)
 
     # a metric the runs do not log: the error names the ones they do
-    monkeypatch.setattr(module, "train_run", lambda *args: None)
+    monkeypatch.setattr(reproduce_script, "train_run", lambda *args: None)
     monkeypatch.setattr(sys, "argv", ["reproduce.py", "--env", "TactileMNIST-v0", "--methods", "sac", "--steps", "2000",
                                       "--out", str(tmp_path), "--metric", "error"])
     with pytest.raises(SystemExit, match=r"--metric error: .*\['accuracy', 'correct_label_prob'\]"):
-        module.main()
+        reproduce_script.main()
 
 
-def test_report_summarizes_runs_in_progress_without_training(tmp_path, load_benchmark, monkeypatch, capsys):
-    module = load_benchmark("reproduce")
+def test_report_summarizes_runs_in_progress_without_training(tmp_path, monkeypatch, capsys):
     for seed, points in ((0, ["1000,0.5,0.5", "2000,0.7,0.6"]), (1, ["1000,0.3,0.4"])):  # seed 1 is behind
         run = tmp_path / "CircleSquare-v0" / "runs" / "crossq" / f"seed_{seed}"
         run.mkdir(parents=True)
@@ -279,19 +278,19 @@ def test_report_summarizes_runs_in_progress_without_training(tmp_path, load_benc
     def no_training(*args):
         raise AssertionError("--report must not train")
 
-    monkeypatch.setattr(module, "train_run", no_training)
+    monkeypatch.setattr(reproduce_script, "train_run", no_training)
     (tmp_path / "paper").mkdir()  # no published curves: the test does not read the shared ones
     base = ["reproduce.py", "--methods", "crossq", "--seeds", "0", "1", "--out", str(tmp_path), "--paper-curves",
             str(tmp_path / "paper")]
     monkeypatch.setattr(sys, "argv", [*base, "--report"])
-    module.main()
+    reproduce_script.main()
     curve = np.loadtxt(tmp_path / "CircleSquare-v0" / "crossq" / "eval_final.csv", delimiter=",", skiprows=1, ndmin=2)
     np.testing.assert_allclose(curve, [[1000, 0.4, 0.1]])  # the points both seeds have
     assert "crossq" in capsys.readouterr().out
 
     monkeypatch.setattr(sys, "argv", base)  # neither --steps nor --report
     with pytest.raises(SystemExit):
-        module.main()
+        reproduce_script.main()
     assert "--steps is required to train; pass --report" in capsys.readouterr().err
 
 
@@ -299,7 +298,7 @@ def test_report_summarizes_runs_in_progress_without_training(tmp_path, load_benc
 def test_env_kwargs_reach_both_envs_and_a_resume_needs_the_same(tmp_path):
     from sb3_apple.common.callbacks import load_checkpoint
     from sb3_apple.crossq import AppleCrossQ
-    from sb3_apple.experiments import train_run
+    from sb3_apple.experiments.training import train_run
 
     out, small = tmp_path / "run", {"learning_starts": 32, "batch_size": 2}
     train_run("crossq", "CircleSquare-v0", 64, out, eval_every=64, eval_episodes=2, checkpoint_every=64,

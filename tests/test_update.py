@@ -6,13 +6,12 @@ import math
 
 import pytest
 import torch
+from helpers import SMALL
 from torch.utils.flop_counter import FlopCounterMode
 
 from sb3_apple import AppleCrossQ, AppleSAC
 from sb3_apple.common.policies import bound_log_std
 from sb3_apple.common.utils import flat
-
-SMALL = dict(learning_starts=64, batch_size=4, n_envs=2, seed=0)
 
 
 def _filled(algorithm, **kwargs):

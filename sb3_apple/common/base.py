@@ -30,7 +30,7 @@ class NonFiniteLossError(FloatingPointError):
 
 
 class ActivePerceptionBase(_AlgorithmBase):
-    """Mixin placed before the SB3 algorithm class (through :class:`~sb3_apple.common.algorithm.AppleAlgorithm` or
+    """Mixin placed before the SB3 algorithm class (through :class:`~sb3_apple.common.off_policy.EpisodicOffPolicyAlgorithm` or
     :class:`~sb3_apple.common.on_policy.EpisodicOnPolicyAlgorithm`).
 
     Subclasses keep ``episode_metrics`` (a window of finished episodes' per-step metrics) and ``_running_metrics``

@@ -242,6 +242,24 @@ class EpisodeReplayBuffer:
             setattr(buffer, name, restored(arrays[name]))
         return buffer
 
+    def check_fits(
+        self, source: str | os.PathLike, observation_space: gym.spaces.Dict, n_envs: int, max_episode_steps: int
+    ) -> None:
+        """Raise ``ValueError`` naming ``source`` (where the buffer was read from) unless it was filled by
+        ``n_envs`` envs with ``max_episode_steps``-step episodes of ``observation_space``'s observations."""
+        if self.n_envs != n_envs:
+            raise ValueError(
+                f"{source} was written by {self.n_envs} envs, but this model has {n_envs}; "
+                f"set_env() an env with {self.n_envs} sub-envs first."
+            )
+        expected = {key: space.shape for key, space in observation_space.spaces.items()}
+        stored = {key: tuple(value.shape[2:]) for key, value in self.observations.items()}
+        if stored != expected or self.max_episode_steps != max_episode_steps:
+            raise ValueError(
+                f"{source} holds episodes of {self.max_episode_steps} steps with observations {stored}, but this "
+                f"model's env has {max_episode_steps} steps and {expected}; it belongs to another env."
+            )
+
     def _as_tensor(self, value: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
         return torch.as_tensor(np.asarray(value), device=self.device).to(dtype)
 

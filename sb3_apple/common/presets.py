@@ -19,11 +19,20 @@ Training runs on ``DEFAULT_N_ENVS`` parallel envs, as the paper's experiments do
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass, fields, replace
-from typing import Any
+from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 DEFAULT_N_ENVS = 4
+
+# The string choices of a preset, checked once when a preset is made (ApplePreset.__post_init__).
+LRSchedule = Literal["constant", "cosine"]
+CriticNorm = Literal["batch_norm", "batch_renorm", "layer_norm", "none"]
+TargetPass = Literal["train", "eval"]
+HiddenNormStatistics = Literal["batch", "running"]
+LRScheduleUnit = Literal["updates", "env_steps"]
+TemperatureLoss = Literal["alpha", "log_alpha"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -32,22 +41,22 @@ class ApplePreset:
 
     actor_learning_rate: float  # of the actor/prediction optimizer (backbone, actor and prediction heads)
     critic_learning_rate: float  # of the critic optimizer (backbone, Q-networks) and the entropy temperature
-    lr_schedule: str  # "constant" or "cosine" (linear warm-up, then cosine decay to 0 at the end of the run)
+    lr_schedule: LRSchedule  # "constant" or "cosine" (linear warm-up, then cosine decay to 0 at the end of the run)
     lr_warmup_fraction: float  # share of the run that the cosine schedule's warm-up takes
     initial_utd: float  # critic updates per env step at the start of the run
     final_utd: float  # ... at the end of the ramp, and after it
     utd_ramp_fraction: float  # share of the run over which the UTD ratio ramps linearly from initial to final
     batch_size: int  # episodes per update
-    critic_norm: str  # of the critics' hidden layers: "batch_norm", "batch_renorm", "layer_norm" or "none"
-    critic_input_norm: str | None = None  # of the critics' inputs; None: critic_norm
+    critic_norm: CriticNorm  # of the critics' hidden layers: "batch_norm", "batch_renorm", "layer_norm" or "none"
+    critic_input_norm: CriticNorm | None = None  # of the critics' inputs; None: critic_norm
     critic_skip_connection: bool = True  # the authors' transformer critics have one, their LSTM critics none
     # Which backbone pass the critic step takes the reward's predictions and the next actions from: "train" (the
     # critic's own training pass, dropout included: the authors' `compute_targets_in_train_mode: true`) or "eval" (a
     # second pass in evaluation mode, without dropout: their `compute_targets_in_train_mode: false`).
-    target_pass: str = "train"
+    target_pass: TargetPass = "train"
     # What the critics' hidden batch norms normalize by in the actor loss: "batch" (the authors' critic never puts
     # them in evaluation mode) or "running" (their running statistics, as the input norms do).
-    critic_hidden_norm_statistics: str = "batch"
+    critic_hidden_norm_statistics: HiddenNormStatistics = "batch"
     max_grad_norm: float = math.inf  # global gradient-norm clipping of every optimizer step (inf: none)
     lstm_hidden_dim: int = 64  # the LSTM ablation's cell (backbone="lstm")
     lstm_embedding_dims: tuple[int, ...] = (64, 64)  # its per-step ReLU MLP before the cell
@@ -62,20 +71,52 @@ class ApplePreset:
     vision_buffer_size_per_env: int = 1_250_000
     # What the learning-rate schedule's progress counts: "updates" (optimizer updates over those of the whole run, the
     # authors' code) or "env_steps" (env steps over the schedule horizon).
-    lr_schedule_unit: str = "updates"
+    lr_schedule_unit: LRScheduleUnit = "updates"
     # The entropy temperature's loss: "alpha", exp(log_alpha) * (H - H_target) (the authors' code, as in the SAC
     # paper), or "log_alpha", log_alpha * (H - H_target) (SB3's), whose gradient lacks the factor alpha.
-    temperature_loss: str = "alpha"
+    temperature_loss: TemperatureLoss = "alpha"
+
+    def __post_init__(self) -> None:
+        for name, choices in _string_choices().items():
+            value = getattr(self, name)
+            if value not in choices:
+                raise ValueError(f"{name} must be one of {choices}, got {value!r}.")
+        for name in ("batch_size", "learning_starts", "critic_hidden_dim", "policy_delay", "actor_steps_per_round",
+                     "lstm_hidden_dim", "vision_buffer_size_per_env"):
+            if getattr(self, name) < (0 if name == "learning_starts" else 1):
+                raise ValueError(f"{name} must be a positive count, got {getattr(self, name)!r}.")
+        for name in ("lr_warmup_fraction", "utd_ramp_fraction", "gamma", "tau"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)!r}.")
+        if self.initial_utd < 0 or self.final_utd < 0:
+            raise ValueError(f"The UTD ratios must not be negative, got {self.initial_utd} -> {self.final_utd}.")
 
     def override(self, **overrides: Any) -> ApplePreset:
         known = {field.name for field in fields(self)}
         unknown = set(overrides) - known
         if unknown:
-            raise TypeError(f"Unknown preset keys {sorted(unknown)}; the keys are {sorted(known)}.")
+            raise TypeError(
+                f"Unknown keyword arguments {sorted(unknown)}: neither a constructor argument nor a field of the "
+                f"preset (ApplePreset), whose fields are {sorted(known)}."
+            )
         return replace(self, **overrides)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+@functools.cache
+def _string_choices() -> dict[str, tuple[Any, ...]]:
+    """The allowed values of every field typed as a ``Literal`` (or a ``Literal`` or ``None``)."""
+    choices = {}
+    for name, hint in get_type_hints(ApplePreset).items():
+        options = get_args(hint) if get_origin(hint) is Literal else ()
+        for member in () if options else get_args(hint):  # X | None
+            if get_origin(member) is Literal:
+                options = (*get_args(member), None)
+        if options:
+            choices[name] = options
+    return choices
 
 
 # CrossQ runs its vision-encoder hyperparameters with and without images (see the module docstring).

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 from stable_baselines3.common.callbacks import BaseCallback
 
 if TYPE_CHECKING:
-    from sb3_apple.common.algorithm import AppleAlgorithm
+    from sb3_apple.common.off_policy import EpisodicOffPolicyAlgorithm
 
 
 def format_seconds(seconds: float | None) -> str:
@@ -34,7 +34,7 @@ class ProgressCallback(BaseCallback):
     :param stream: Where to write (default ``sys.stdout``).
     """
 
-    model: AppleAlgorithm  # type: ignore[assignment]
+    model: EpisodicOffPolicyAlgorithm  # type: ignore[assignment]
 
     def __init__(self, print_every: int | None = None, stream: TextIO | None = None):
         super().__init__()

@@ -8,6 +8,10 @@ learning rates either that or the share of the run's optimizer updates made so f
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from sb3_apple.common.presets import ApplePreset
 
 
 def linear_ramp(initial: float, final: float, ramp_fraction: float, progress: float) -> float:
@@ -44,6 +48,24 @@ def learning_rate_factor(schedule: str, progress: float, warmup_fraction: float 
         return progress / warmup_fraction
     decay_progress = (progress - warmup_fraction) / max(1e-12, 1.0 - warmup_fraction)
     return 0.5 * (1.0 + math.cos(math.pi * decay_progress))
+
+
+def utd_ratio(preset: ApplePreset, progress: float) -> float:
+    """Critic updates per env step at ``progress``: the preset's ramp from ``initial_utd`` to ``final_utd``."""
+    return linear_ramp(preset.initial_utd, preset.final_utd, preset.utd_ramp_fraction, progress)
+
+
+def updates_by(preset: ApplePreset, env_step: float, horizon: int) -> float:
+    """Critic updates that the preset's UTD schedule over ``horizon`` env steps has made by ``env_step``."""
+    return cumulative_updates(preset.initial_utd, preset.final_utd, preset.utd_ramp_fraction, env_step / horizon, horizon)
+
+
+def learning_rate_progress(preset: ApplePreset, progress: float, updates_made: int, horizon: int) -> float:
+    """Progress of the learning-rate schedules: the share of the run's critic updates made so far (the authors'
+    code), or of its env steps, ``progress`` (``lr_schedule_unit="env_steps"``)."""
+    if preset.lr_schedule_unit == "env_steps":
+        return progress
+    return min(1.0, updates_made / max(updates_by(preset, horizon, horizon), 1.0))
 
 
 class UpdateAccumulator:

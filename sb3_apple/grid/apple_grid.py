@@ -6,14 +6,12 @@ from typing import Any
 
 import numpy as np
 
-from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
 from sb3_apple.common.grid import grid_actions, position_key
 from sb3_apple.crossq.apple_crossq import AppleCrossQ
 
 
 class AppleGrid(AppleCrossQ):
-    __doc__ = (
-        """APPLE-GRID (``grid_policy`` in the paper's data; the CircleSquare baselines figure).
+    """APPLE-GRID (``grid_policy`` in the paper's data; the CircleSquare baselines figure).
 
     The sensor follows a fixed serpentine: from its start to the closest corner, then vertical sweeps column by column
     towards the opposite side, as many columns as the episode's path length allows (step size times step limit). The
@@ -22,11 +20,11 @@ class AppleGrid(AppleCrossQ):
     env with a 2D relative-motion action and a position observation (a ``*pos*`` Box, normalized to [-1, 1]); further
     action components are held at 0.
 
+    :param env: An env id or env, as for :class:`~sb3_apple.AppleCrossQ`.
     :param grid_step_length: How far (in the position observation's units) a unit action moves the sensor in one step;
         read from the env's ``max_step_length`` when not given.
+    :param kwargs: The other arguments of :class:`~sb3_apple.AppleCrossQ`.
     """
-        + APPLE_PARAMETERS_DOC
-    )
 
     trains_actor = False
     trains_critic = False

@@ -1,3 +1,3 @@
-from sb3_apple.rnd.apple_rnd import AppleRND, AppleRNDSAC
+from sb3_apple.rnd.apple_rnd import AppleRandomActions, AppleRandomActionsSAC, AppleRND, AppleRNDSAC
 
-__all__ = ["AppleRND", "AppleRNDSAC"]
+__all__ = ["AppleRND", "AppleRNDSAC", "AppleRandomActions", "AppleRandomActionsSAC"]

@@ -1,8 +1,9 @@
-"""What AppleSAC and AppleCrossQ share: env adaptation, the episode buffer, acting with history, and ``train()``.
+"""The off-policy half of APPLE, what AppleSAC and AppleCrossQ share: env adaptation, the episode buffer, acting
+with history, and ``train()`` (``on_policy.py`` is the on-policy half, for PPO and HAM).
 
-The algorithms differ only in how the critic values the current and next states (:meth:`AppleAlgorithm._critic_values`)
-and in what follows a critic step (:meth:`AppleAlgorithm._after_critic_step`); everything else, the training math
-included, is here once.
+The algorithms differ only in how the critic values the current and next states
+(:meth:`EpisodicOffPolicyAlgorithm._critic_values`) and in what follows a critic step
+(:meth:`EpisodicOffPolicyAlgorithm._after_critic_step`); everything else, the training math included, is here once.
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ from stable_baselines3.common.save_util import load_from_pkl
 
 from sb3_apple.common.base import ActivePerceptionBase
 from sb3_apple.common.buffers import EpisodeBatch, EpisodeReplayBuffer
-from sb3_apple.common.constructor import APPLE_PARAMETERS_DOC
 from sb3_apple.common.history import ActingState, EpisodeHistory
 from sb3_apple.common.metrics import (
     EPISODE_STATS_WINDOW,
@@ -31,7 +31,13 @@ from sb3_apple.common.metrics import (
 from sb3_apple.common.policies import ApplePolicy
 from sb3_apple.common.presets import DEFAULT_N_ENVS, ApplePreset, get_preset
 from sb3_apple.common.progress import ProgressCallback
-from sb3_apple.common.schedules import UpdateAccumulator, cumulative_updates, learning_rate_factor, linear_ramp
+from sb3_apple.common.schedules import (
+    UpdateAccumulator,
+    learning_rate_factor,
+    learning_rate_progress,
+    updates_by,
+    utd_ratio,
+)
 from sb3_apple.common.torch_layers import uses_vision_encoder
 from sb3_apple.common.utils import episode_seed, flat, masked_mean
 from sb3_apple.common.vec_env import ActivePerceptionVecEnv, make_active_perception_vec_env
@@ -48,14 +54,12 @@ def observation_has_vision(observation_space: gym.spaces.Dict) -> bool:
     return any(uses_vision_encoder(space) for space in observation_space.spaces.values())
 
 
-class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
-    __doc__ = "Mixin placed before SB3's ``SAC`` or sb3-contrib's ``CrossQ`` in the bases of an APPLE algorithm.\n" + (
-        APPLE_PARAMETERS_DOC
-    )
+class EpisodicOffPolicyAlgorithm(ActivePerceptionBase, _OffPolicyBase):
+    """Mixin placed before SB3's ``SAC`` or sb3-contrib's ``CrossQ`` in the bases of an APPLE algorithm; its
+    constructor's arguments are documented at :class:`~sb3_apple.AppleSAC` and :class:`~sb3_apple.AppleCrossQ`."""
 
     algorithm_name: str  # preset family: "sac" or "crossq"
     apple_policy_class: type
-    use_target_networks: bool
     policy: ApplePolicy
     policy_class: type[ApplePolicy]  # type: ignore[assignment]
     # Whole episodes, not SB3's transitions; made by learn() (it grows as it fills), None before
@@ -183,7 +187,6 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
             "critic_hidden_norm_statistics": self.preset.critic_hidden_norm_statistics,
             "lstm_kwargs": {"hidden_dim": self.preset.lstm_hidden_dim},
             "embedding_dims": self.preset.lstm_embedding_dims if self.temporal_model == "lstm" else (),
-            "use_target_networks": self.use_target_networks,
             "actor_learning_rate": self.preset.actor_learning_rate,
             "critic_learning_rate": self.preset.critic_learning_rate,
             "weight_decay": self.preset.weight_decay,
@@ -203,12 +206,6 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
         self.policy = self.policy.to(self.device)
         self.actor, self.critic = self.policy, self.policy  # SB3 expects these aliases
         self.target_entropy = -float(np.prod(policy_action_space.shape))
-        if self.preset.temperature_loss not in ("alpha", "log_alpha"):
-            raise ValueError(f"temperature_loss must be 'alpha' (the authors') or 'log_alpha' (SB3's), got "
-                             f"{self.preset.temperature_loss!r}.")
-        if self.preset.target_pass not in ("eval", "train"):
-            raise ValueError(f"target_pass must be 'train' (the critic's own pass, the authors' default) or 'eval' (a "
-                             f"pass without dropout), got {self.preset.target_pass!r}.")
         # The temperature starts at 1 (log 0) and follows the critic's learning rate, as in the authors' code.
         self.log_ent_coef = torch.zeros(1, device=self.device, requires_grad=True)
         self.ent_coef_optimizer = torch.optim.AdamW(
@@ -240,7 +237,7 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
 
     # ---------------------------------------------------------------------------------------------------- learning
     def learn(self, total_timesteps: int, callback: Any = None, log_interval: int = 4, tb_log_name: str | None = None,
-              reset_num_timesteps: bool = True, progress_bar: bool = False) -> AppleAlgorithm:
+              reset_num_timesteps: bool = True, progress_bar: bool = False) -> EpisodicOffPolicyAlgorithm:
         end = int(total_timesteps) + (0 if reset_num_timesteps else self.num_timesteps)
         if self.schedule_horizon is None:
             # The schedules run over the first learn() call; a resumed or extended run keeps that horizon.
@@ -268,14 +265,10 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
 
     def remaining_updates(self, end_step: int) -> float:
         """Critic updates that the UTD schedule still makes from now to ``end_step`` env steps."""
-        preset, horizon = self.preset, self.horizon
-
-        def made_by(step: float) -> float:
-            return cumulative_updates(preset.initial_utd, preset.final_utd, preset.utd_ramp_fraction,
-                                      step / horizon, horizon)
-
         start = max(self.num_timesteps, self.learning_starts)
-        return max(0.0, made_by(end_step) - made_by(start)) if end_step > start else 0.0
+        if end_step <= start:
+            return 0.0
+        return max(0.0, updates_by(self.preset, end_step, self.horizon) - updates_by(self.preset, start, self.horizon))
 
     def _setup_learn(self, total_timesteps: int, callback: Any = None, reset_num_timesteps: bool = True,
                      tb_log_name: str = "run", progress_bar: bool = False) -> Any:
@@ -342,21 +335,11 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
         return min(1.0, self.num_timesteps / self.horizon)
 
     def current_utd(self) -> float:
-        preset = self.preset
-        return linear_ramp(preset.initial_utd, preset.final_utd, preset.utd_ramp_fraction, self.progress)
+        return utd_ratio(self.preset, self.progress)
 
     def learning_rate_progress(self) -> float:
-        """Progress of the learning-rate schedules: the share of the run's updates made so far (the authors' code),
-        or of its env steps (``lr_schedule_unit="env_steps"``)."""
-        preset = self.preset
-        if preset.lr_schedule_unit == "env_steps":
-            return self.progress
-        if preset.lr_schedule_unit != "updates":
-            raise ValueError(f"lr_schedule_unit must be 'updates' or 'env_steps', got {preset.lr_schedule_unit!r}.")
-        total = cumulative_updates(
-            preset.initial_utd, preset.final_utd, preset.utd_ramp_fraction, 1.0, self.horizon
-        )
-        return min(1.0, self.n_critic_updates / max(total, 1.0))
+        """Progress of the learning-rate schedules (see :func:`~sb3_apple.common.schedules.learning_rate_progress`)."""
+        return learning_rate_progress(self.preset, self.progress, self.n_critic_updates, self.horizon)
 
     def _set_learning_rates(self) -> None:
         factor = learning_rate_factor(self.preset.lr_schedule, self.learning_rate_progress(), self.preset.lr_warmup_fraction)
@@ -470,49 +453,16 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
         self._log_train_stats(num_updates, time.perf_counter() - start)
 
     def _update(self, batch: EpisodeBatch) -> None:
-        policy, mask = self.policy, batch.mask.float()
+        """One critic update (steps 1-3) and, every ``policy_delay``-th, a round of actor steps (step 4)."""
         alpha = self.log_ent_coef.exp().detach()
         if self.trains_critic:
             self._critic_step(batch, alpha)
         self.n_critic_updates += 1
-
-        # 4. Every policy_delay-th critic update, some actor steps: the actor loss alpha log pi - min_j Q_j(sg(h), a)
-        #    plus the supervised prediction loss, then the entropy temperature.
-        if self.n_critic_updates % self.policy_delay != 0:
-            return
-        # The states h_0..h_{L-1} at which actions were taken: causal, so o_L is not needed (the critic step's pass
-        # is not reused: the backbone moved with the step before).
-        acted_on = {key: value[:, :-1] for key, value in batch.observations.items()}
-        for _ in range(self.preset.actor_steps_per_round):
-            states = policy.backbone(acted_on)
-            if self.pure_rl:  # the label reaches PURE-RL through the reward only
-                prediction_loss = torch.zeros((), device=self.device)
-            else:
-                prediction_loss = self.prediction_loss(policy.prediction_head(states), batch)
-                self._record("prediction_loss", prediction_loss)
-            if not self.trains_actor:  # fixed control: only the predictor (and the backbone) learn here
-                self._step(policy.actor_optimizer, prediction_loss)
-                continue
-            actions, log_prob = policy.sample_action(states)
-            with policy.frozen_critics():
-                q_actor = policy.q_values(flat(states.detach()), flat(actions)).min(dim=0).values.reshape(mask.shape)
-            actor_loss = masked_mean(alpha * log_prob - q_actor, mask)
-            self._record("actor_loss", actor_loss)
-            self._step(policy.actor_optimizer, actor_loss + prediction_loss)
-
-            # The authors' loss is linear in alpha, so its gradient in log alpha shrinks with alpha: a small
-            # temperature moves more slowly than under SB3's loss, which is linear in log alpha.
-            entropy = masked_mean(-log_prob.detach(), mask)  # a one-sample estimate, as the authors log it
-            entropy_gap = entropy - self.target_entropy
-            temperature = self.log_ent_coef.exp() if self.preset.temperature_loss == "alpha" else self.log_ent_coef
-            entropy_coef_loss = (temperature * entropy_gap).squeeze()
-            self._step(self.ent_coef_optimizer, entropy_coef_loss)
-            alpha = self.log_ent_coef.exp().detach()
-            self._record("ent_coef_loss", entropy_coef_loss)
-            self._record("entropy", entropy)
+        if self.n_critic_updates % self.policy_delay == 0:
+            self._actor_steps(batch, alpha)
 
     def _critic_step(self, batch: EpisodeBatch, alpha: torch.Tensor) -> None:
-        """One critic update on ``batch`` (steps 1 to 3 of the update)."""
+        """One critic update on ``batch`` (steps 1-3 of the update)."""
         policy, mask = self.policy, batch.mask.float()
 
         # 1. One backbone pass over o_0..o_L: h[:, t] depends on o_0..o_t, so h[:, :-1] are the states h_t at which
@@ -548,6 +498,43 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
         self._record("reward_recomputed", masked_mean(rewards, mask))
         self._step(policy.critic_optimizer, critic_loss)
         self._after_critic_step()
+
+    def _actor_steps(self, batch: EpisodeBatch, alpha: torch.Tensor) -> None:
+        """``actor_steps_per_round`` actor steps on ``batch`` (step 4 of the update)."""
+        policy, mask = self.policy, batch.mask.float()
+
+        # 4. The actor loss alpha log pi - min_j Q_j(sg(h), a) plus the supervised prediction loss, then the entropy
+        #    temperature.
+        # The states h_0..h_{L-1} at which actions were taken: causal, so o_L is not needed (the critic step's pass
+        # is not reused: the backbone moved with the step before).
+        acted_on = {key: value[:, :-1] for key, value in batch.observations.items()}
+        for _ in range(self.preset.actor_steps_per_round):
+            states = policy.backbone(acted_on)
+            if self.pure_rl:  # the label reaches PURE-RL through the reward only
+                prediction_loss = torch.zeros((), device=self.device)
+            else:
+                prediction_loss = self.prediction_loss(policy.prediction_head(states), batch)
+                self._record("prediction_loss", prediction_loss)
+            if not self.trains_actor:  # fixed control: only the predictor (and the backbone) learn here
+                self._step(policy.actor_optimizer, prediction_loss)
+                continue
+            actions, log_prob = policy.sample_action(states)
+            with policy.frozen_critics():
+                q_actor = policy.q_values(flat(states.detach()), flat(actions)).min(dim=0).values.reshape(mask.shape)
+            actor_loss = masked_mean(alpha * log_prob - q_actor, mask)
+            self._record("actor_loss", actor_loss)
+            self._step(policy.actor_optimizer, actor_loss + prediction_loss)
+
+            # The authors' loss is linear in alpha, so its gradient in log alpha shrinks with alpha: a small
+            # temperature moves more slowly than under SB3's loss, which is linear in log alpha.
+            entropy = masked_mean(-log_prob.detach(), mask)  # a one-sample estimate, as the authors log it
+            entropy_gap = entropy - self.target_entropy
+            temperature = self.log_ent_coef.exp() if self.preset.temperature_loss == "alpha" else self.log_ent_coef
+            entropy_coef_loss = (temperature * entropy_gap).squeeze()
+            self._step(self.ent_coef_optimizer, entropy_coef_loss)
+            alpha = self.log_ent_coef.exp().detach()
+            self._record("ent_coef_loss", entropy_coef_loss)
+            self._record("entropy", entropy)
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
         """Backpropagate ``loss`` and step ``optimizer``, clipping its gradients' global norm (``max_grad_norm``,
@@ -615,18 +602,7 @@ class AppleAlgorithm(ActivePerceptionBase, _OffPolicyBase):
                 f"{path} is not a .npz buffer; a pickled buffer can run code when it is loaded. Pass trusted=True only "
                 "for a file you wrote yourself, or write it again with save_replay_buffer."
             )
-        if buffer.n_envs != self.n_envs:
-            raise ValueError(
-                f"{path} was written by {buffer.n_envs} envs, but this model has {self.n_envs}; "
-                f"set_env() an env with {buffer.n_envs} sub-envs first."
-            )
-        expected = {key: space.shape for key, space in self.observation_space.spaces.items()}
-        stored = {key: tuple(value.shape[2:]) for key, value in buffer.observations.items()}
-        if stored != expected or buffer.max_episode_steps != self.max_episode_steps:
-            raise ValueError(
-                f"{path} holds episodes of {buffer.max_episode_steps} steps with observations {stored}, but this "
-                f"model's env has {self.max_episode_steps} steps and {expected}; it belongs to another env."
-            )
+        buffer.check_fits(path, self.observation_space, self.n_envs, self.max_episode_steps)
         self.replay_buffer = buffer
 
 

@@ -1,0 +1,1 @@
+"""Throughput, diagnostic and experiment scripts; each runs as ``python benchmarks/<name>.py`` (see README.md)."""

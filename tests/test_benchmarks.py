@@ -1,0 +1,101 @@
+"""Functions of the diagnostic scripts in benchmarks/."""
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from helpers import SMALL
+
+import apple_envs  # noqa: F401
+from benchmarks import information_check, predictor_probe, touch_rate, touch_statistics
+from sb3_apple import AppleSAC
+
+
+@pytest.mark.slow  # trains 240 steps first
+def test_predictor_probe_steps_only_the_predictor_and_never_on_the_held_out_episodes():
+    """benchmarks/predictor_probe.py: the critics and the actor head stay as saved, the prediction head moves, the
+    held-out (newest) episodes are scored but never sampled for an update."""
+    model = AppleSAC("apple_envs/CircleSquare-v0", schedule_horizon=5000, **SMALL)
+    model.learn(240)
+    buffer = model.replay_buffer
+    held_out = buffer.newest_finished_slots(4)
+    assert len(held_out) == 4 and buffer.num_episodes > 8
+    fetched, fetch = [], buffer.episodes
+    buffer.episodes = lambda slots: (fetched.append(slots.clone()), fetch(slots))[1]
+    frozen = [*model.policy.critics.parameters(), *model.policy.actor_head.parameters()]
+    frozen_before = [p.detach().clone() for p in frozen]
+    head_before = [p.detach().clone() for p in model.policy.prediction_head.parameters()]
+
+    rows = predictor_probe.probe(model, updates=6, eval_every=3, learning_rate=1e-3, holdout=4)
+
+    assert [row["update"] for row in rows] == [0, 3, 6]
+    assert rows[-1]["summed_learning_rate"] == pytest.approx(6e-3)
+    assert all(0 < row["correct_label_prob_final"] < 1 and row["loss_avg"] > 0 for row in rows)
+    assert all(torch.equal(a, b) for a, b in zip(frozen_before, frozen, strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(head_before, model.policy.prediction_head.parameters(), strict=True))
+    assert torch.equal(fetched[0], held_out)  # the scored set ...
+    trained_on = torch.cat(fetched[1:])
+    assert len(trained_on) == 6 * model.batch_size and not torch.isin(trained_on, held_out).any()  # ... never trained on
+
+
+@pytest.mark.slow
+def test_a_fixed_grid_of_touches_carries_the_class():
+    """Information check: 1-nearest-neighbour on the images of 25 touches beats chance (0.1) by a wide margin."""
+    accuracy = information_check.touch_grid_accuracy(train_objects=400)
+    print(f"1-NN accuracy on the test digits: {accuracy:.3f}")
+    assert accuracy > 0.4, accuracy
+
+
+def test_touch_rate_counts_the_steps_whose_image_shows_contact():
+    """benchmarks/touch_rate.py: random touches reach the digit on some steps; a policy that drives the sensor into
+    a corner of the plate touches less; an env without a tactile sensor is named."""
+
+    class Corner:  # a model that always moves the sensor to +x, +y
+        def predict(self, observation, state, episode_start, deterministic=False):
+            count = len(episode_start)
+            return {"action": np.tile(np.float32([1, 1, 0]), (count, 1)),
+                    "prediction": np.zeros((count, 10), np.float32)}, None
+
+    random_rates, random_actions = touch_rate.touch_rates("TactileMNIST-test-v0", None, episodes=16, num_envs=8)
+    corner_rates, corner_actions = touch_rate.touch_rates("TactileMNIST-test-v0", Corner(), episodes=16, num_envs=8)
+    assert 0.2 < random_rates[0] < 0.9 and np.all(np.diff(random_rates) <= 0)  # fewer touches at higher thresholds
+    assert corner_rates[0] < random_rates[0] - 0.2, (corner_rates, random_rates)
+    assert random_actions.shape == corner_actions.shape and random_actions.shape[1] == 3
+    with pytest.raises(SystemExit, match="CircleSquare-v0 has no tactile sensor"):
+        touch_rate.touch_rates("CircleSquare-v0", None, episodes=1)
+
+
+def test_touch_statistics_read_a_synthetic_tactile_mnist_gif_and_our_env(tmp_path):
+    """benchmarks/touch_statistics.py on frames laid out as tactile-mnist's GIFs, with a known digit and touches."""
+    import imageio.v3 as iio
+    from matplotlib import colormaps
+
+    viridis = (colormaps["viridis"](np.linspace(0, 1, 256))[:, :3] * 255).astype(np.uint8)
+    corners = np.array([(42, 243), (245, 458), (491, 243), (277, 128)], np.float32)
+    plate_from_image = cv2.getPerspectiveTransform(corners, np.array([(-6, -6), (6, -6), (6, 6), (-6, 6)], np.float32))
+    # A 4 x 2 cm digit centred at (1, -2) cm on the plate, drawn through the inverse homography.
+    digit = np.array([(-1, -3), (3, -3), (3, -1), (-1, -1)], np.float32)
+    digit_in_image = cv2.perspectiveTransform(digit[None], np.linalg.inv(plate_from_image))[0]
+    frames = np.full((touch_statistics.FRAMES_PER_EPISODE, 480, 640, 3), 255, np.uint8)
+    for k, frame in enumerate(frames):
+        cv2.fillConvexPoly(frame, corners.astype(np.int32), (30, 60, 150))
+        cv2.fillConvexPoly(frame, np.round(digit_in_image).astype(np.int32), (160, 20, 40))
+        top, bottom, left, right = touch_statistics.TACTILE_MNIST_INSET
+        frame[top:bottom, left:right] = viridis[0]  # the flat plate, pressed fully: no touch
+        if k % 2:  # a touch: the left half of the pad in full contact, the rest not touched
+            frame[top:bottom, left:right] = viridis[255]
+            frame[top:bottom, left:(left + right) // 2] = viridis[0]
+    path = tmp_path / "episode.gif"
+    iio.imwrite(path, frames, loop=0)
+    episodes, digits = touch_statistics.read_gif(path)
+    rows = touch_statistics.Reading.of(episodes).rows()
+    assert rows["touch rate"][0] == pytest.approx(8 / 17)
+    assert rows["contact | touch"][0] == pytest.approx(0.5, abs=0.02)
+    assert rows["fully pressed | touch"][0] == pytest.approx(0.5, abs=0.02)
+    np.testing.assert_allclose(digits[0], [4.0, 2.0, 1.0, 2.0], atol=0.15)  # sides and |centre| in cm
+    # our env, read the same way: every step's image, and digits of the sizes DigitStyle draws
+    ours, our_digits = touch_statistics.read_env("apple_envs/TactileMNIST-test-v0", 4, 2, 0, {"max_objects": 20})
+    assert len(ours) == 4 and all(episode.shape[0] == touch_statistics.FRAMES_PER_EPISODE for episode in ours)
+    assert 0.0 < touch_statistics.Reading.of(ours).rows()["touch rate"][0] <= 1.0
+    on_plate, viewed = our_digits["larger side, on the plate (cm)"][0], our_digits["larger side, 3-D view (cm)"][0]
+    assert 1.4 < on_plate <= 10.0 and on_plate < viewed < on_plate + 1.0
