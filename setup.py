@@ -28,6 +28,7 @@ setup(
     py_modules=["_apple_envs_autoregister"],
     package_data={"apple_envs": ["version.txt", "py.typed"], "sb3_apple": ["py.typed"]},
     cmdclass={"build_py": BuildWithPthHook},
+    entry_points={"console_scripts": ["sb3-apple = sb3_apple.cli:main"]},
     # Lower bounds: the oldest set that passes the suite, pinned in .ci/oldest-constraints.txt and run by
     # .ci/oldest. Upper bounds: the next major version, and SB3/sb3-contrib's next minor one (we override eight of
     # their private methods).
@@ -58,8 +59,8 @@ setup(
         "taxim": ["taxim[jax-cpu]>=1.4.1"],  # sensor="taxim"
         "benchmarks": ["matplotlib>=3.9.2,<4"],
         "video": ["imageio>=2.35.1,<3", "imageio-ffmpeg>=0.5.1,<1"],
-        "sweep": ["ray>=2.60,<3"],  # reproduce.py --backend ray
-        "tune": ["optuna>=5.1,<6"],  # benchmarks/tune.py
+        "sweep": ["ray>=2.60,<3"],  # sb3-apple reproduce --backend ray
+        "tune": ["optuna>=5.1,<6"],  # sb3-apple tune
         "apgym": ["ap-gym>=0.7", "aiohttp>=3.9"],
     },
 )

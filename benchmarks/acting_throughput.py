@@ -24,7 +24,7 @@ from gymnasium.wrappers import TransformObservation
 import apple_envs  # noqa: F401  (registers the ids)
 from apple_envs import ActivePerceptionWrapper
 from sb3_apple import AppleCrossQ
-from sb3_apple.experiments.cli import HelpFormatter
+from sb3_apple.cli.common import HelpFormatter
 
 
 def masked_pendulum() -> gym.Env:

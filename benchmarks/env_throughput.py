@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 import apple_envs  # noqa: F401  (registers the ids)
-from sb3_apple.experiments.cli import HelpFormatter
+from sb3_apple.cli.common import HelpFormatter
 
 DEFAULT_IDS = ["CircleSquare-v0", "CircleSquareHideAndSeek-v0", "TactileMNIST-v0", "TactileMNISTVolume-v0", "Toolbox-v0",
                "MHSB-v0"]

@@ -16,7 +16,7 @@ import hashlib
 import sys
 from pathlib import Path
 
-from sb3_apple.experiments.cli import HelpFormatter
+from sb3_apple.cli.common import HelpFormatter
 
 TIMING_COLUMNS = ("time/fps", "time/time_elapsed", "time/updates_per_s")
 

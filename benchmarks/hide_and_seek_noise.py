@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 import apple_envs  # noqa: F401  (registers the ids)
-from sb3_apple.experiments.cli import HelpFormatter
+from sb3_apple.cli.common import HelpFormatter
 
 
 def base_returns(env: gym.vector.VectorEnv, episodes: int, move: bool, seed: int) -> np.ndarray:

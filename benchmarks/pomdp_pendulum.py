@@ -26,7 +26,7 @@ from apple_envs import ActivePerceptionWrapper
 from sb3_apple import AppleSAC
 from sb3_apple.common.evaluation import evaluate_active_perception
 from sb3_apple.common.vec_env import make_active_perception_vec_env
-from sb3_apple.experiments.cli import HelpFormatter
+from sb3_apple.cli.common import HelpFormatter
 
 
 def masked_pendulum() -> gym.Env:

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from sb3_apple.common.buffers import EpisodeBatch
-from sb3_apple.experiments.cli import HelpFormatter
+from sb3_apple.cli.common import HelpFormatter
 from sb3_apple.experiments.methods import METHODS
 
 EVAL_CHUNK = 64  # held-out episodes per forward pass: bounds the memory of scoring a few hundred episodes

@@ -8,7 +8,7 @@
    else, or no error, counts as unclear) and leave the env able to step.
 2. ``predict()`` fuzzing: a model of every id gets malformed observations (not a dict, a key missing or extra, each
    key in a wrong shape, extra batch dimensions, batches that disagree); each must raise a ``ValueError``.
-3. Kills: ``benchmarks/train_curve.py`` on CircleSquare-v0 is killed with SIGKILL at random moments and restarted
+3. Kills: ``sb3-apple train`` on CircleSquare-v0 is killed with SIGKILL at random moments and restarted
    until it finishes; after each kill its checkpoint must load as one unit (model, buffer and manifest of one step).
    The final curve and weights must equal those of the same run never killed.
 4. Crafted and damaged files: a model file with a code-running payload in each pickled field, a pickled buffer with
@@ -44,7 +44,7 @@ import apple_envs
 from apple_envs.fuzz import malformed_actions
 from sb3_apple import AppleCrossQ
 from sb3_apple.common.callbacks import load_checkpoint
-from sb3_apple.experiments.cli import HelpFormatter
+from sb3_apple.cli.common import HelpFormatter
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 SLOW_STEP_SECONDS = 10.0  # a step slower than this counts as a hang
@@ -117,7 +117,7 @@ def fuzz_predict(env_ids: list[str]) -> dict[str, int]:
 
 
 def train_command(out: Path, steps: int) -> list[str]:
-    return [sys.executable, str(REPOSITORY / "benchmarks" / "train_curve.py"), "--method", "crossq", "--env",
+    return [sys.executable, "-m", "sb3_apple", "train", "--method", "crossq", "--env",
             "CircleSquare-v0", "--steps", str(steps), "--seed", "0", "--out", str(out), "--eval-every", "400",
             "--eval-episodes", "20", "--checkpoint-every", "300", "--override", "learning_starts=400", "final_utd=1.0"]
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from sb3_apple.common.evaluation import evaluation_env_id
 from sb3_apple.common.vec_env import make_active_perception_vec_env
-from sb3_apple.experiments.cli import HelpFormatter
+from sb3_apple.cli.common import HelpFormatter
 from sb3_apple.experiments.methods import METHODS
 
 THRESHOLDS = (0.02, 0.04, 0.08, 0.16)

@@ -46,7 +46,7 @@ TIMED_METHODS = {"crossq": AppleCrossQ, "sac": AppleSAC}
 
 def help_formatter() -> type[argparse.HelpFormatter]:
     try:
-        from sb3_apple.experiments.cli import HelpFormatter
+        from sb3_apple.cli.common import HelpFormatter
     except ImportError:  # a --baseline worker in a tree older than sb3_apple.experiments
         return argparse.HelpFormatter
     return HelpFormatter

@@ -10,7 +10,7 @@ import argparse
 
 from apple_envs.glimpse import CircleSquareVectorEnv
 from apple_envs.glimpse.scripted import CircleSquareScriptedAgent, evaluate_agent
-from sb3_apple.experiments.cli import HelpFormatter
+from sb3_apple.cli.common import HelpFormatter
 
 
 def main() -> None:

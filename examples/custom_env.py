@@ -19,7 +19,7 @@ from apple_envs import ActivePerceptionVectorEnv, MSELoss
 from sb3_apple import AppleCrossQ
 from sb3_apple.common.evaluation import evaluate_active_perception
 from sb3_apple.common.vec_env import make_active_perception_vec_env
-from sb3_apple.experiments.cli import HelpFormatter
+from sb3_apple.cli.common import HelpFormatter
 
 
 class BeaconVectorEnv(ActivePerceptionVectorEnv):

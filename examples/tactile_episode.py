@@ -3,7 +3,7 @@
     python examples/tactile_episode.py --out docs/tactile_envs.png
 
 The sensor follows a fixed raster (right, up, left, up, ...), and the prediction stays uniform, so the trail is
-coloured by an undecided guess; ``examples/record_video.py`` draws a trained agent instead.
+coloured by an undecided guess; ``sb3-apple video`` draws a trained agent instead.
 """
 
 import argparse
@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 import apple_envs  # noqa: F401  (registers the ids)
-from sb3_apple.experiments.cli import HelpFormatter
+from sb3_apple.cli.common import HelpFormatter
 
 ENV_IDS = ["TactileMNIST-v0", "TactileMNISTVolume-v0", "Toolbox-v0"]
 

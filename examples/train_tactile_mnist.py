@@ -14,7 +14,7 @@ from pathlib import Path
 from sb3_apple.common.callbacks import AppleEvalCallback, AtomicCheckpointCallback, load_checkpoint
 from sb3_apple.common.evaluation import evaluate_active_perception
 from sb3_apple.common.vec_env import make_active_perception_vec_env
-from sb3_apple.experiments.cli import HelpFormatter
+from sb3_apple.cli.common import HelpFormatter
 from sb3_apple.experiments.methods import METHODS
 
 ENV_ID = "TactileMNIST-v0"

@@ -20,6 +20,7 @@ if TYPE_CHECKING:
     from sb3_apple.ham import HAM
     from sb3_apple.ppo import ApplePPO
     from sb3_apple.rnd import AppleRandomActions, AppleRandomActionsSAC, AppleRND, AppleRNDSAC
+    from sb3_apple.loading import load_model
     from sb3_apple.sac import AppleSAC
 
 _ALGORITHMS = {
@@ -32,6 +33,7 @@ _ALGORITHMS = {
     "AppleRND": "sb3_apple.rnd",
     "AppleRNDSAC": "sb3_apple.rnd",
     "AppleSAC": "sb3_apple.sac",
+    "load_model": "sb3_apple.loading",
 }
 
 
@@ -52,4 +54,5 @@ __all__ = [
     "AppleRandomActionsSAC",
     "AppleSAC",
     "__version__",
+    "load_model",
 ]

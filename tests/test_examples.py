@@ -1,5 +1,6 @@
 """Every example runs as it is (for a few steps)."""
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -10,14 +11,19 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def run_example(name: str, *args: str) -> str:
-    result = subprocess.run([sys.executable, str(EXAMPLES / name), *args], capture_output=True, text=True, timeout=600)
+    result = subprocess.run([sys.executable, str(EXAMPLES / name), *args], capture_output=True, text=True, timeout=600,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert result.returncode == 0, result.stderr[-3000:]
     return result.stdout
 
 
 @pytest.mark.slow
-def test_quickstart():
-    assert "final accuracy" in run_example("quickstart.py", "--steps", "96", "--eval-episodes", "4")
+def test_quickstart_saves_its_model_and_a_second_command_resumes_it(tmp_path):
+    arguments = ("--eval-episodes", "4", "--checkpoint-every", "48", "--out", str(tmp_path))
+    first = run_example("quickstart.py", "--steps", "96", *arguments)
+    assert "final accuracy" in first and f"to {tmp_path / 'model.zip'}" in first
+    second = run_example("quickstart.py", "--steps", "160", *arguments)
+    assert "Resuming" in second and "from env step 96" in second and (tmp_path / "model.zip").exists()
 
 
 @pytest.mark.slow
@@ -29,12 +35,6 @@ def test_custom_env():
 def test_scripted_agents():
     output = run_example("circle_square_scripted.py", "--episodes", "32")
     assert "gradient" in output and "random" in output
-
-
-@pytest.mark.slow
-def test_record_video(tmp_path):
-    run_example("record_video.py", "--train-steps", "48", "--episodes", "1", "--out", str(tmp_path / "video"))
-    assert (tmp_path / "video.gif").stat().st_size > 0 and (tmp_path / "video.mp4").stat().st_size > 0
 
 
 def test_ap_gym_interop():

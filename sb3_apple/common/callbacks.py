@@ -12,6 +12,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_apple.common.evaluation import evaluate_active_perception, evaluation_env_id
+from sb3_apple.common.save_util import current_class_name
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 
 if TYPE_CHECKING:
@@ -217,7 +218,7 @@ def load_checkpoint(algorithm: type[ActivePerceptionBase], path: str | os.PathLi
         model_file, buffer_file, step = manifest["model"], manifest["replay_buffer"], int(manifest["step"])
     except (ValueError, KeyError, TypeError) as error:
         raise ValueError(f"{manifest_path} is not a checkpoint manifest ({error}); delete it to start afresh.") from error
-    if manifest.get("algorithm") not in (None, algorithm.__name__):
+    if manifest.get("algorithm") is not None and current_class_name(manifest["algorithm"]) != algorithm.__name__:
         raise ValueError(f"{manifest_path} is a checkpoint of {manifest['algorithm']}, not of {algorithm.__name__}.")
     model = algorithm.load(path.with_name(model_file), **load_kwargs)
     if model.num_timesteps != step:

@@ -36,6 +36,15 @@ def restore_rng_states(states: dict[str, Any] | None, device: torch.device) -> N
         torch.cuda.set_rng_state(torch.from_numpy(states["cuda"]), device)
 
 
+# Algorithm classes that were renamed (CHANGELOG.md): a file saved under the old name loads with the new class.
+RENAMED_CLASSES = {"AppleRND": "AppleRandomActions", "AppleRNDSAC": "AppleRandomActionsSAC"}
+
+
+def current_class_name(name: str) -> str:
+    """The current name of the class that a model file says wrote it."""
+    return RENAMED_CLASSES.get(name, name)
+
+
 def load_checked(
     cls: type[ActivePerceptionBase], load: Any, path: str | os.PathLike, trusted: bool = False, **kwargs: Any
 ) -> Any:
@@ -57,6 +66,8 @@ def load_checked(
     except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:
         raise ValueError(f"{path} is not a model file written by save() ({type(error).__name__}: {error}).") from error
     saved_by = data.get("_saved_by") if isinstance(data, dict) else None
+    if isinstance(saved_by, str):
+        saved_by = current_class_name(saved_by)
     if saved_by is not None and saved_by != cls.__name__:
         raise ValueError(f"{path} holds an {saved_by} model: load it with {saved_by}.load, not {cls.__name__}.load.")
     if not trusted:

@@ -7,8 +7,8 @@ from typing import Any
 import torch
 from sb3_contrib import CrossQ
 
-from sb3_apple.common.off_policy import EpisodicOffPolicyAlgorithm
 from sb3_apple.common.buffers import EpisodeBatch
+from sb3_apple.common.off_policy import EpisodicOffPolicyAlgorithm
 from sb3_apple.common.presets import ApplePreset
 from sb3_apple.crossq.policies import AppleCrossQPolicy
 

@@ -52,3 +52,11 @@ METHODS: dict[str, Method] = {
     "ppo_lstm": Method(ApplePPO, {"backbone": "lstm"}),
     "ham": Method(HAM, {}),
 }
+
+
+def method_of(algorithm: type) -> str:
+    """The paper's name of the method that ``algorithm`` runs with its defaults (``AppleSAC`` -> ``"sac"``)."""
+    for name, method in METHODS.items():
+        if method.algorithm is algorithm and not method.kwargs and method.train_env is None:
+            return name
+    raise ValueError(f"{algorithm.__name__} runs none of the paper's methods with its defaults.")

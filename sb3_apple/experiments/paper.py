@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 
-
 # The paper's run length per env (its x axis ends there)
 PAPER_STEPS = {
     "CircleSquare-v0": 250_000,

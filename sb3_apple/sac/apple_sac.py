@@ -8,8 +8,8 @@ import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.utils import polyak_update
 
-from sb3_apple.common.off_policy import EpisodicOffPolicyAlgorithm
 from sb3_apple.common.buffers import EpisodeBatch
+from sb3_apple.common.off_policy import EpisodicOffPolicyAlgorithm
 from sb3_apple.common.presets import ApplePreset
 from sb3_apple.sac.policies import AppleSACPolicy
 

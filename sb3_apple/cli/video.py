@@ -1,8 +1,8 @@
 """Record evaluation episodes of a trained agent as an MP4 and a GIF.
 
-    python examples/record_video.py --model runs/crossq.zip --env CircleSquare-v0 --out docs/circle_square_crossq
-    python examples/record_video.py --train-steps 5000 --env CircleSquare-v0 --out /tmp/quick   # trains briefly
-    python examples/record_video.py --train-steps 8000 --schedule-steps 5000000 --env TactileMNIST-v0 \
+    sb3-apple video --model runs/crossq.zip --env CircleSquare-v0 --out docs/circle_square_crossq
+    sb3-apple video --train-steps 5000 --env CircleSquare-v0 --out /tmp/quick   # trains briefly
+    sb3-apple video --train-steps 8000 --schedule-steps 5000000 --env TactileMNIST-v0 \
         --out docs/tactile_mnist_crossq
 
 Actions are sampled from the policy, as the evaluations behind our curves and the paper's are (``--deterministic``
@@ -15,24 +15,26 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import imageio.v2 as imageio
-import numpy as np
 
 import apple_envs  # noqa: F401  (registers the ids)
+from sb3_apple.cli.common import HelpFormatter
 from sb3_apple.common.evaluation import evaluation_env_id
-from sb3_apple.experiments.cli import HelpFormatter
 from sb3_apple.experiments.methods import METHODS
+from sb3_apple.loading import load_model
 
 
 def record_episodes(
     model, env_id: str, num_episodes: int, seed: int = 0, hold_frames: int = 2, deterministic: bool = False
-) -> list[np.ndarray]:
-    """Frames of ``num_episodes`` episodes; the last frame of each is held ``hold_frames`` times."""
+) -> list[Any]:
+    """Frames (``(H, W, 3)`` uint8 arrays) of ``num_episodes`` episodes; the last frame of each is held
+    ``hold_frames`` times."""
     env = gym.make(env_id, render_mode="rgb_array")
     model.set_random_seed(seed)  # the sampled actions too, so that a video can be made again
-    frames = []
+    frames: list[Any] = []
     for episode in range(num_episodes):
         observation, _ = env.reset(seed=seed + episode)
         state, done = None, False
@@ -48,10 +50,11 @@ def record_episodes(
     return frames
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+def main(argv: list[str] | None = None, prog: str | None = None) -> None:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--model", type=Path, help="a saved model (.zip); without it, --train-steps trains one")
-    parser.add_argument("--method", choices=sorted(METHODS), default="crossq", help="the paper's method name")
+    parser.add_argument("--method", choices=sorted(METHODS), default="crossq",
+                        help="the paper's method to train without --model (a saved model says its own class)")
     parser.add_argument("--env", default="CircleSquare-v0", help="env id")
     parser.add_argument("--train-steps", type=int, default=5000, help="env steps to train for without --model")
     parser.add_argument("--schedule-steps", type=int, default=None,
@@ -62,13 +65,12 @@ def main() -> None:
     parser.add_argument("--deterministic", action="store_true",
                         help="act with the mean action instead of sampling as the evaluations do")
     parser.add_argument("--out", type=Path, required=True, help="path without suffix: writes .mp4 and .gif")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
-    algorithm = METHODS[args.method].algorithm
     if args.model is not None:
-        model = algorithm.load(args.model)
+        model = load_model(args.model)
     else:
-        model = algorithm(args.env, learning_starts=min(5000, args.train_steps // 2),
+        model = METHODS[args.method].algorithm(args.env, learning_starts=min(5000, args.train_steps // 2),
                           schedule_horizon=args.schedule_steps or args.train_steps)
         model.learn(args.train_steps, progress_bar=True)
     # Episodes on held-out objects: the -test-v0 twin of the env when there is one.

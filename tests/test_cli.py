@@ -1,4 +1,5 @@
-"""benchmarks/reproduce.py: a killed sweep resumes without duplicate points; outputs match the reference format."""
+"""The command line (``python -m sb3_apple``): a killed sweep resumes without duplicate points, outputs match the
+reference format, and every command runs."""
 
 import csv
 import json
@@ -13,15 +14,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks import reproduce as reproduce_script
+from sb3_apple.cli import main
+from sb3_apple.cli import reproduce as reproduce_command
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+CLI = [sys.executable, "-m", "sb3_apple"]
 TINY = ["--eval-every", "64", "--eval-episodes", "4", "--checkpoint-every", "64",
         "--override", "learning_starts=64", "batch_size=2"]
 
 
 def reproduce(out: Path, steps: int, *extra: str) -> subprocess.CompletedProcess:
-    command = [sys.executable, str(BENCHMARKS / "reproduce.py"), "--env", "CircleSquare-v0", "--steps", str(steps),
+    command = [*CLI, "reproduce", "--env", "CircleSquare-v0", "--steps", str(steps),
                "--out", str(out), *TINY, *extra]
     return subprocess.run(command, capture_output=True, text=True, timeout=600)
 
@@ -35,7 +37,7 @@ def test_killed_sweep_resumes_and_writes_reference_format(tmp_path):
     out = tmp_path / "sweep"
     # A run far longer than the test waits: the kill comes after the first checkpoint and before the end, however
     # fast the machine (the resume below asks for 320 steps of the same schedule).
-    command = [sys.executable, str(BENCHMARKS / "reproduce.py"), "--env", "CircleSquare-v0", "--steps", "100000",
+    command = [*CLI, "reproduce", "--env", "CircleSquare-v0", "--steps", "100000",
                "--out", str(out), "--methods", "crossq", "--seeds", "0", *TINY]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     checkpoint = out / "CircleSquare-v0" / "runs" / "crossq" / "seed_0" / "checkpoint.json"
@@ -81,7 +83,7 @@ def test_plot_glances(tmp_path):
     from sb3_apple import AppleCrossQ
 
     AppleCrossQ("CircleSquare-v0", n_envs=2, seed=0).save(tmp_path / "model")
-    command = [sys.executable, str(BENCHMARKS / "plot_glances.py"), "--model", str(tmp_path / "model.zip"),
+    command = [*CLI, "glances", "--model", str(tmp_path / "model.zip"),
                "--env", "CircleSquare-v0", "--episodes", "8", "--out", str(tmp_path / "glances")]
     result = subprocess.run(command, capture_output=True, text=True, timeout=300,
                             env={**os.environ, "OMP_NUM_THREADS": "1"})
@@ -198,7 +200,7 @@ def test_a_run_folder_moved_elsewhere_resumes_with_its_logs_in_the_new_place(tmp
 @pytest.mark.slow
 def test_tune_study_continues_in_parallel_and_prints_the_best_preset(tmp_path):
     pytest.importorskip("optuna")
-    command = [sys.executable, str(BENCHMARKS / "tune.py"), "--env", "CircleSquare-v0", "--steps", "300",
+    command = [*CLI, "tune", "--env", "CircleSquare-v0", "--steps", "300",
                "--startup-trials", "1", "--eval-every", "150", "--eval-episodes", "4", "--out", str(tmp_path),
                "--override", "learning_starts=100", "batch_size=2"]
     environment = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -227,15 +229,15 @@ def test_ours_is_set_beside_the_same_kind_of_paper_curve(tmp_path):
     for name, value in (("eval_final", 0.9), ("train_final", 0.8), ("eval_avg", 0.7), ("train_avg", 0.6)):
         (env_dir / "crossq" / f"{name}.csv").write_text(f"x,y_mean,y_std\n0,0.5,0\n1000,{value},0\n")
     paper = PaperCurves(tmp_path / "paper")
-    final, average = (names for _, names in reproduce_script.curve_panels("accuracy"))
-    our_name, (paper_name, _) = reproduce_script.ours_beside_paper(paper, "CircleSquare-v0", env_dir, "crossq", final)
+    final, average = (names for _, names in reproduce_command.curve_panels("accuracy"))
+    our_name, (paper_name, _) = reproduce_command.ours_beside_paper(paper, "CircleSquare-v0", env_dir, "crossq", final)
     assert (our_name, paper_name) == ("train_final", "train_final")
-    our_name, (paper_name, _) = reproduce_script.ours_beside_paper(paper, "CircleSquare-v0", env_dir, "crossq", average)
+    our_name, (paper_name, _) = reproduce_command.ours_beside_paper(paper, "CircleSquare-v0", env_dir, "crossq", average)
     assert (our_name, paper_name) == ("eval_avg", "eval_avg")  # evaluation where the paper has evaluation
     (env_dir / "crossq" / "train_final.csv").unlink()  # ours lacks that kind: the first we have
-    assert reproduce_script.ours_beside_paper(paper, "CircleSquare-v0", env_dir, "crossq", final)[0] == "eval_final"
+    assert reproduce_command.ours_beside_paper(paper, "CircleSquare-v0", env_dir, "crossq", final)[0] == "eval_final"
     lines = {line.split()[1]: line for line in
-             reproduce_script.summary("CircleSquare-v0", env_dir, ["crossq"], "accuracy", paper)[1:]}
+             reproduce_command.summary("CircleSquare-v0", env_dir, ["crossq"], "accuracy", paper)[1:]}
     assert lines["eval_final"].endswith("0.700 (train_final)") and lines["eval_avg"].endswith(" 0.600")
 
 
@@ -250,23 +252,22 @@ def test_a_second_metric_is_filed_beside_the_papers_and_a_missing_one_is_named(t
                                    "2000," + ",".join(["0.5", "0.5", "0.2", "0.15", "0.5", "0.5", "0.1", "0.1"]) + "\n")
     env_dir = tmp_path / "TactileMNIST-v0"
     paper = PaperCurves(None)
-    accuracy = reproduce_script.aggregate(env_dir, "sac", [0], "accuracy")
-    clp = reproduce_script.aggregate(env_dir, "sac", [0], "correct_label_prob")
+    accuracy = reproduce_command.aggregate(env_dir, "sac", [0], "accuracy")
+    clp = reproduce_command.aggregate(env_dir, "sac", [0], "correct_label_prob")
     assert set(accuracy) == {"eval_final", "eval_avg", "train_final", "train_avg"}
     assert set(clp) == {"eval_final_clp", "eval_avg_clp", "train_final_clp", "train_avg_clp"}
     assert np.loadtxt(clp["eval_final_clp"], delimiter=",", skiprows=1)[-1, 1] == pytest.approx(0.2)
     assert np.loadtxt(accuracy["eval_final"], delimiter=",", skiprows=1)[-1, 1] == pytest.approx(0.5)
-    paths = reproduce_script.plot("TactileMNIST-v0", env_dir, ["sac"], "correct_label_prob", paper)
+    paths = reproduce_command.plot("TactileMNIST-v0", env_dir, ["sac"], "correct_label_prob", paper)
     assert [path.name for path in paths] == ["curves_clp.png", "curves_clp.svg"] and paths[0].stat().st_size > 0
-    lines = reproduce_script.summary("TactileMNIST-v0", env_dir, ["sac"], "correct_label_prob", paper)
+    lines = reproduce_command.summary("TactileMNIST-v0", env_dir, ["sac"], "correct_label_prob", paper)
     assert any("eval_final_clp" in line and "0.200" in line for line in lines)
 
     # a metric the runs do not log: the error names the ones they do
-    monkeypatch.setattr(reproduce_script, "train_run", lambda *args: None)
-    monkeypatch.setattr(sys, "argv", ["reproduce.py", "--env", "TactileMNIST-v0", "--methods", "sac", "--steps", "2000",
-                                      "--out", str(tmp_path), "--metric", "error"])
+    monkeypatch.setattr(reproduce_command, "train_run", lambda *args: None)
     with pytest.raises(SystemExit, match=r"--metric error: .*\['accuracy', 'correct_label_prob'\]"):
-        reproduce_script.main()
+        reproduce_command.main(["--env", "TactileMNIST-v0", "--methods", "sac", "--steps", "2000", "--out",
+                                str(tmp_path), "--metric", "error"])
 
 
 def test_report_summarizes_runs_in_progress_without_training(tmp_path, monkeypatch, capsys):
@@ -278,19 +279,17 @@ def test_report_summarizes_runs_in_progress_without_training(tmp_path, monkeypat
     def no_training(*args):
         raise AssertionError("--report must not train")
 
-    monkeypatch.setattr(reproduce_script, "train_run", no_training)
+    monkeypatch.setattr(reproduce_command, "train_run", no_training)
     (tmp_path / "paper").mkdir()  # no published curves: the test does not read the shared ones
-    base = ["reproduce.py", "--methods", "crossq", "--seeds", "0", "1", "--out", str(tmp_path), "--paper-curves",
+    base = ["--methods", "crossq", "--seeds", "0", "1", "--out", str(tmp_path), "--paper-curves",
             str(tmp_path / "paper")]
-    monkeypatch.setattr(sys, "argv", [*base, "--report"])
-    reproduce_script.main()
+    main(["report", *base])  # the report command: reproduce --report
     curve = np.loadtxt(tmp_path / "CircleSquare-v0" / "crossq" / "eval_final.csv", delimiter=",", skiprows=1, ndmin=2)
     np.testing.assert_allclose(curve, [[1000, 0.4, 0.1]])  # the points both seeds have
     assert "crossq" in capsys.readouterr().out
 
-    monkeypatch.setattr(sys, "argv", base)  # neither --steps nor --report
     with pytest.raises(SystemExit):
-        reproduce_script.main()
+        reproduce_command.main(base)  # neither --steps nor --report
     assert "--steps is required to train; pass --report" in capsys.readouterr().err
 
 
@@ -312,3 +311,52 @@ def test_env_kwargs_reach_both_envs_and_a_resume_needs_the_same(tmp_path):
     train_run("crossq", "CircleSquare-v0", 96, out, eval_every=64, eval_episodes=2, checkpoint_every=64,
               overrides=small, env_kwargs={"step_limit": 8})
     assert int((out / "done").read_text()) >= 96
+
+
+def test_the_help_lists_every_command_without_importing_torch():
+    code = "import sys\nfrom sb3_apple.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n" \
+           "print('torch' in sys.modules)"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    for command in ("train", "reproduce", "report", "tune", "video", "glances"):
+        assert f"  {command} " in result.stdout
+    assert result.stdout.split()[-1] == "False"
+    with pytest.raises(SystemExit):
+        main(["no-such-command"])
+
+
+@pytest.mark.slow
+def test_video_of_a_saved_model_needs_no_method(tmp_path):
+    from sb3_apple import AppleSAC
+
+    AppleSAC("CircleSquare-v0", n_envs=2, seed=0).save(tmp_path / "model")
+    command = [*CLI, "video", "--model", str(tmp_path / "model.zip"), "--episodes", "1", "--out", str(tmp_path / "video")]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert (tmp_path / "video.gif").stat().st_size > 0 and (tmp_path / "video.mp4").stat().st_size > 0
+
+
+def test_load_model_opens_a_file_with_the_class_that_saved_it(tmp_path):
+    import zipfile
+
+    from sb3_apple import AppleRandomActions, AppleSAC, load_model
+    from sb3_apple.experiments.methods import method_of
+
+    AppleRandomActions("CircleSquare-v0", n_envs=2, seed=0).save(tmp_path / "rnd")
+    assert type(load_model(tmp_path / "rnd")) is AppleRandomActions and method_of(AppleRandomActions) == "rand_act"
+    # A file saved before the class was renamed (it says AppleRND) opens with the class of today.
+    with zipfile.ZipFile(tmp_path / "rnd.zip") as source, zipfile.ZipFile(tmp_path / "old.zip", "w") as target:
+        for item in source.infolist():
+            content = source.read(item.filename)
+            if item.filename == "data":
+                content = json.dumps({**json.loads(content), "_saved_by": "AppleRND"}).encode()
+            target.writestr(item, content)
+    assert type(load_model(tmp_path / "old.zip")) is AppleRandomActions
+    assert type(AppleRandomActions.load(tmp_path / "old.zip")) is AppleRandomActions
+    with pytest.raises(ValueError, match=r"holds an AppleRandomActions model: load it with AppleRandomActions\.load"):
+        AppleSAC.load(tmp_path / "old.zip")
+    with pytest.raises(FileNotFoundError, match=r"missing\.zip does not exist"):
+        load_model(tmp_path / "missing.zip")
+    (tmp_path / "foreign.zip").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match=r"foreign\.zip is not a model file"):
+        load_model(tmp_path / "foreign.zip")
+

@@ -1,6 +1,6 @@
 """Accuracy and correct-class probability against the number of glances, for a saved model.
 
-    python benchmarks/plot_glances.py --model runs/crossq.zip --env TactileMNIST-v0 --out runs/glances
+    sb3-apple glances --model runs/crossq.zip --env TactileMNIST-v0 --out runs/glances
 
 Evaluates the model on the env's ``-test`` split (when one is registered), writes ``<out>.csv`` (glance, accuracy,
 correct_label_prob) and ``<out>.png``, with the paper's final-policy curves (``eval_acc_vec.csv``,
@@ -14,11 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
+from sb3_apple.cli.common import HelpFormatter
 from sb3_apple.common.evaluation import evaluate_active_perception, evaluation_env_id
 from sb3_apple.common.vec_env import make_active_perception_vec_env
-from sb3_apple.experiments.cli import HelpFormatter
-from sb3_apple.experiments.methods import METHODS
-from sb3_apple.experiments.paper import default_paper_curves, PaperCurves
+from sb3_apple.experiments.methods import METHODS, method_of
+from sb3_apple.experiments.paper import PaperCurves, default_paper_curves
+from sb3_apple.loading import load_model
 
 # The paper's per-glance curves of the final policy, by metric (looked up with the names reproduce.py uses)
 PAPER_VEC_FILES = {"accuracy": "eval_acc_vec", "correct_label_prob": "eval_clp_vec"}
@@ -35,22 +36,25 @@ def glance_curves(model, env_id: str, num_episodes: int) -> dict[str, np.ndarray
     return curves
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+def main(argv: list[str] | None = None, prog: str | None = None) -> None:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--model", type=Path, required=True, help="a saved model (.zip)")
-    parser.add_argument("--method", choices=sorted(METHODS), default="crossq", help="the method that saved the model")
+    parser.add_argument("--method", choices=sorted(METHODS), default=None,
+                        help="the paper's method to draw beside it (default: the one the model's class runs, e.g. sac)")
     parser.add_argument("--env", default="TactileMNIST-v0", help="env id (evaluated on its -test split if any)")
     parser.add_argument("--episodes", type=int, default=500, help="evaluation episodes")
     parser.add_argument("--out", type=Path, required=True, help="path without suffix")
     parser.add_argument("--paper-curves", type=Path, default=default_paper_curves(),
                         help="the paper's apple_paper_curves folder, drawn dashed (default: "
                              "shared/reference/apple_paper_curves beside this checkout, if it is there)")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     paper_curves = PaperCurves(args.paper_curves)
     if paper_curves.folder is None:
         print("The paper's curves are not at hand (pass --paper-curves): only ours are drawn.")
 
-    model = METHODS[args.method].algorithm.load(args.model)
+    model = load_model(args.model)
+    if args.method is None:
+        args.method = method_of(type(model))
     curves = glance_curves(model, args.env, args.episodes)
     if not curves:
         raise SystemExit(f"{args.env} reports no classification metrics per glance.")

@@ -1,6 +1,6 @@
 """Hyperparameter search with Optuna over the preset fields, for any method and registered env id.
 
-    python benchmarks/tune.py --method crossq --env CircleSquare-v0 --steps 30000 --trials 24 --jobs 2 \
+    sb3-apple tune --method crossq --env CircleSquare-v0 --steps 30000 --trials 24 --jobs 2 \
         --out runs/tune_crossq
 
 The paper tuned its hyperparameters with HEBO and released none of that machinery. This is the search RL Zoo runs:
@@ -26,14 +26,14 @@ import gymnasium as gym
 import numpy as np
 
 from apple_envs import CrossEntropyLoss
+from sb3_apple.cli.common import HelpFormatter, parse_overrides
 from sb3_apple.common.callbacks import AppleEvalCallback
-from sb3_apple.experiments.cli import HelpFormatter, parse_overrides
 from sb3_apple.experiments.methods import METHODS
 
 try:
     import optuna
 except ImportError:  # an extra, as RL Zoo keeps it
-    raise SystemExit("benchmarks/tune.py needs Optuna: pip install -e .[tune]") from None
+    raise SystemExit("sb3-apple tune needs Optuna: pip install 'sb3-apple[tune]'") from None
 
 # The searched preset fields: (kind, low, high) for floats ("log": log-uniform) or ("choice", values)
 SEARCH_SPACE: dict[str, tuple] = {
@@ -115,7 +115,7 @@ def objective_metric(env_id: str) -> tuple[str, str]:
     """What a trial is scored on: accuracy on classification tasks, the error on the others."""
     env = gym.make(env_id)
     try:
-        classification = isinstance(env.unwrapped.loss_fn, CrossEntropyLoss)
+        classification = isinstance(getattr(env.unwrapped, "loss_fn", None), CrossEntropyLoss)
     finally:
         env.close()
     return ("accuracy_final", "maximize") if classification else ("error_final", "minimize")
@@ -157,8 +157,8 @@ def plot(study: optuna.Study, path: Path) -> None:
     plt.close(figure)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+def main(argv: list[str] | None = None, prog: str | None = None) -> None:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--method", choices=sorted(METHODS), default="crossq", help="the paper's method name")
     parser.add_argument("--env", default="CircleSquare-v0", help="env id (evaluated on its -test split if any)")
     parser.add_argument("--steps", type=int, required=True, help="env steps per trial (the schedules' horizon too)")
@@ -171,7 +171,7 @@ def main() -> None:
     parser.add_argument("--override", nargs="*", default=[],
                         help="preset fields fixed for every trial (and left out of the search), e.g. learning_starts=1000")
     parser.add_argument("--out", type=Path, required=True, help="study folder (re-running the command continues it)")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     _, direction = objective_metric(args.env)
     make_study(args, direction)  # created once, before the workers open it

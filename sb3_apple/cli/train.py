@@ -1,6 +1,6 @@
 """Train one APPLE run with periodic evaluation and atomic checkpoints; restarting the command resumes it.
 
-    python benchmarks/train_curve.py --method crossq --env CircleSquare-v0 --steps 100000 --schedule-steps 250000 \
+    sb3-apple train --method crossq --env CircleSquare-v0 --steps 100000 --schedule-steps 250000 \
         --seed 0 --out runs/circle_square_crossq_s0
 
 Writes ``<out>/curve.csv`` (one row per evaluation: the evaluation metrics on the ``-test`` env when one exists, and
@@ -14,13 +14,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sb3_apple.experiments.cli import HelpFormatter, parse_overrides
+from sb3_apple.cli.common import HelpFormatter, parse_overrides
 from sb3_apple.experiments.methods import METHODS
 from sb3_apple.experiments.training import train_run
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+def main(argv: list[str] | None = None, prog: str | None = None) -> None:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--method", choices=sorted(METHODS), default="crossq", help="the paper's method name")
     parser.add_argument("--env", default="CircleSquare-v0", help="env id to train on")
     parser.add_argument("--steps", type=int, required=True, help="env steps to train for (in total)")
@@ -34,7 +34,7 @@ def main() -> None:
     parser.add_argument("--env-kwargs", nargs="*", default=[],
                         help="arguments of the training and evaluation envs, e.g. digits=sklearn")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the updates are too small to gain)")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     train_run(
         args.method, args.env, args.steps, args.out, args.seed, args.schedule_steps, args.eval_every,
         args.eval_episodes, args.checkpoint_every, parse_overrides(args.override), parse_overrides(args.env_kwargs),

@@ -1,12 +1,12 @@
 """Reproduce a figure of the paper: train every (method, seed), then write, plot and compare the curves.
 
-    python benchmarks/reproduce.py --env CircleSquare-v0 --methods crossq sac rand_act --seeds 0 1 2 \
+    sb3-apple reproduce --env CircleSquare-v0 --methods crossq sac rand_act --seeds 0 1 2 \
         --steps 50000 --jobs 2 --out runs/reproduce
     # other seeds for other methods: a second command, plotting the first one's methods beside its own
-    python benchmarks/reproduce.py --env CircleSquare-v0 --methods ppo ham --seeds 0 --also crossq \
+    sb3-apple reproduce --env CircleSquare-v0 --methods ppo ham --seeds 0 --also crossq \
         --steps 50000 --out runs/reproduce
 
-Each (method, seed) is a resumable run of ``train_curve.py`` under ``<out>/<env>/runs/<method>/seed_<seed>``; a killed
+Each (method, seed) is a resumable run of ``sb3-apple train`` under ``<out>/<env>/runs/<method>/seed_<seed>``; a killed
 sweep restarted with the same command continues where it stopped and skips finished runs. The schedules run over
 ``--schedule-steps``, by default the paper's run length for the env, so that a shorter run matches the paper's curve
 at the same step. Evaluations sample actions from the policy (the authors' protocol) on the env's test split where
@@ -19,7 +19,7 @@ episodes as the paper's curve; the paper's dashed), and a summary table on stdou
 (``eval_final_clp.csv``, ``curves_clp.png``). ``--report`` trains nothing: it files, draws and summarizes the runs'
 curves as they stand, runs still in progress included (each seed contributes the points that all share)::
 
-    python benchmarks/reproduce.py --env TactileMNIST-v0 --methods sac rand_act --out runs/tactile --report
+    sb3-apple reproduce --env TactileMNIST-v0 --methods sac rand_act --out runs/tactile --report
 """
 
 from __future__ import annotations
@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_apple.experiments.cli import HelpFormatter, parse_overrides
+from sb3_apple.cli.common import HelpFormatter, parse_overrides
 from sb3_apple.experiments.methods import METHODS
-from sb3_apple.experiments.paper import PAPER_STEPS, default_paper_curves, PaperCurves, read_columns
+from sb3_apple.experiments.paper import PAPER_STEPS, PaperCurves, default_paper_curves, read_columns
 from sb3_apple.experiments.training import train_run
 
 # Which metric each env's curves show
@@ -199,7 +199,7 @@ def train_all(run_args: list[tuple], backend: str, jobs: int) -> None:
         try:
             import ray
         except ImportError:
-            raise SystemExit("--backend ray needs Ray: pip install -e .[sweep]") from None
+            raise SystemExit("--backend ray needs Ray: pip install 'sb3-apple[sweep]'") from None
         ray.init(ignore_reinit_error=True)
         remote = ray.remote(num_cpus=1)(train_run)
         ray.get([remote.remote(*call) for call in run_args])
@@ -211,8 +211,8 @@ def train_all(run_args: list[tuple], backend: str, jobs: int) -> None:
             train_run(*call)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
+def main(argv: list[str] | None = None, prog: str | None = None) -> None:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--env", default="CircleSquare-v0", help="env id (the paper's figure)")
     parser.add_argument("--methods", nargs="+", default=["crossq"], choices=sorted(METHODS),
                         help="the paper's method names")
@@ -243,7 +243,7 @@ def main() -> None:
                              "beside --methods, not trained")
     parser.add_argument("--report", action="store_true",
                         help="train nothing: file, draw and summarize the runs' curves as they stand (running ones too)")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.steps is None and not args.report:
         parser.error("--steps is required to train; pass --report to summarize the runs as they stand")
     paper = PaperCurves(args.paper_curves)
