@@ -3,14 +3,17 @@
 Each id names a batched env class and its constructor arguments; ``gym.make`` returns its single-env view and
 ``gym.make_vec`` the batched implementation itself. Every id has a ``-sparse`` twin whose loss weight is 0 except at
 the last step. The ``apple_envs/`` ids always resolve to ours. ap_gym registers seven of the same plain names (and
-their twins) when it is imported; when it is installed we leave those to it, so that importing both packages, in
-either order, overrides nothing (gymnasium would warn once per id) and a plain id means ap_gym's env either way.
+their twins) when it is imported: until then those plain ids are ours, and when ap_gym is imported they become its
+(ours step aside first, so gymnasium has nothing to override and prints nothing), with one ``ApGymIdsWarning`` that
+says so. Either way a plain id gives a working env, in any order of imports.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
 import importlib.util
+import sys
 import warnings
 from typing import Any
 
@@ -60,7 +63,7 @@ AP_GYM_IDS = frozenset({
 
 
 class ApGymIdsWarning(UserWarning):
-    """ap_gym is installed, so the plain ids it shares with apple_envs are its; ours are ``apple_envs/<id>``."""
+    """ap_gym is imported, so the plain ids it shares with apple_envs are its; ours stay ``apple_envs/<id>``."""
 
 
 def _load(class_path: str) -> type:
@@ -110,18 +113,40 @@ def _register(env_id: str, vector_env_class: str, kwargs: dict[str, Any]) -> Non
 
 
 def register_envs() -> None:
-    """Register every id (idempotent); with ap_gym installed, the plain ids of :data:`AP_GYM_IDS` are left to it."""
-    leave_to_ap_gym = importlib.util.find_spec("ap_gym") is not None
-    if leave_to_ap_gym and f"{NAMESPACE}/CircleSquare-v0" not in gym.registry:  # say so once, at the first call
-        warnings.warn(
-            f"ap_gym is installed, so the plain ids {', '.join(sorted(AP_GYM_IDS))} and their -sparse twins are "
-            "ap_gym's (import ap_gym to register them); apple_envs' own are apple_envs/<id>, e.g. "
-            "gym.make('apple_envs/CircleSquare-v0').",
-            ApGymIdsWarning,
-            stacklevel=2,
-        )
+    """Register every id (idempotent). The plain ids of :data:`AP_GYM_IDS` are ours until ap_gym is imported, and
+    ap_gym's from then on (see the module's docstring)."""
+    ap_gym_imported = "ap_gym" in sys.modules  # or being imported: its own import of gymnasium brought us here
     for env_id, (vector_env_class, kwargs) in ENVS.items():
         for variant, variant_kwargs in ((env_id, kwargs), (sparse_id(env_id), {**kwargs, "sparse_labels": True})):
-            if not (leave_to_ap_gym and env_id in AP_GYM_IDS):
+            if not (ap_gym_imported and env_id in AP_GYM_IDS):
                 _register(variant, vector_env_class, variant_kwargs)
             _register(f"{NAMESPACE}/{variant}", vector_env_class, variant_kwargs)
+    if ap_gym_imported:
+        _say_the_shared_ids_are_ap_gyms()
+    elif importlib.util.find_spec("ap_gym") is not None:
+        from _apple_envs_autoregister import around_first_import
+
+        around_first_import("ap_gym", before=_unregister_shared_ids, after=_say_the_shared_ids_are_ap_gyms,
+                            on_error=register_envs)
+
+
+def _shared_ids() -> list[str]:
+    return [variant for env_id in sorted(AP_GYM_IDS) for variant in (env_id, sparse_id(env_id))]
+
+
+def _unregister_shared_ids() -> None:
+    """Take our plain ids of :data:`AP_GYM_IDS` out of the registry, so that ap_gym registers its own over nothing."""
+    for env_id in _shared_ids():
+        spec = gym.registry.get(env_id)
+        if spec is not None and spec.entry_point == "apple_envs.registration:make_env":
+            del gym.registry[env_id]
+
+
+@functools.cache  # once per process
+def _say_the_shared_ids_are_ap_gyms() -> None:
+    warnings.warn(
+        f"ap_gym is imported, so the plain ids {', '.join(sorted(AP_GYM_IDS))} and their -sparse twins are ap_gym's; "
+        "apple_envs' own are apple_envs/<id>, e.g. gym.make('apple_envs/CircleSquare-v0').",
+        ApGymIdsWarning,
+        stacklevel=2,
+    )

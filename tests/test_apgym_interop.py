@@ -69,16 +69,14 @@ print(sum("Overriding environment" in str(w.message) for w in caught),
 """
 
 
-@pytest.mark.parametrize("first, second", [("apple_envs", "ap_gym"), ("ap_gym", "apple_envs")])
-def test_with_ap_gym_installed_both_import_orders_override_nothing_and_agree(tmp_path, first, second):
+def _stand_in_ap_gym(tmp_path):
+    """An environment with a stand-in for ap_gym installed (CI does not install it): on import it registers its plain
+    ids, as ap_gym does."""
     import os
-    import subprocess
-    import sys
     from pathlib import Path
 
     from apple_envs.registration import AP_GYM_IDS, sparse_id
 
-    # Stands in for ap_gym (CI does not install it): on import it registers its plain ids, as ap_gym does.
     package = tmp_path / "ap_gym"
     package.mkdir()
     ids = sorted(AP_GYM_IDS | {sparse_id(env_id) for env_id in AP_GYM_IDS})
@@ -88,8 +86,50 @@ def test_with_ap_gym_installed_both_import_orders_override_nothing_and_agree(tmp
         "    gym.register(id=env_id, entry_point='ap_gym:make')\n"
     )
     repository = Path(__file__).resolve().parents[1]
-    environment = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{repository}", "OMP_NUM_THREADS": "1"}
-    output = subprocess.run([sys.executable, "-c", _IMPORT_BOTH.format(first=first, second=second)], env=environment,
-                            capture_output=True, text=True, check=True).stdout.split()
+    return {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{repository}", "OMP_NUM_THREADS": "1"}
+
+
+@pytest.mark.parametrize("first, second", [("apple_envs", "ap_gym"), ("ap_gym", "apple_envs")])
+def test_with_ap_gym_installed_both_import_orders_override_nothing_and_agree(tmp_path, first, second):
+    import subprocess
+    import sys
+
+    output = subprocess.run([sys.executable, "-c", _IMPORT_BOTH.format(first=first, second=second)],
+                            env=_stand_in_ap_gym(tmp_path), capture_output=True, text=True, check=True).stdout.split()
     assert output == ["0", "1", "ap_gym:make", "ap_gym:make", "apple_envs.registration:make_env",
                       "apple_envs.registration:make_env"]
+
+
+_README_BESIDE_AP_GYM = """
+import warnings
+warnings.simplefilter("error")  # not one warning while ap_gym is not imported
+import gymnasium as gym
+from sb3_apple import AppleCrossQ
+env = gym.make("CircleSquare-v0")
+env.reset(seed=0)
+env.step(env.action_space.sample())
+AppleCrossQ("CircleSquare-v0", n_envs=2, learning_starts=32, batch_size=2, seed=0).learn(48)
+print(gym.spec("CircleSquare-v0").entry_point)
+warnings.simplefilter("always")
+with warnings.catch_warnings(record=True) as caught:
+    import ap_gym
+print(gym.spec("CircleSquare-v0").entry_point, [type(w.message).__name__ for w in caught])
+"""
+
+
+def test_the_readme_examples_and_the_quickstart_run_where_ap_gym_is_installed(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    environment = _stand_in_ap_gym(tmp_path)
+    output = subprocess.run([sys.executable, "-c", _README_BESIDE_AP_GYM], env=environment, capture_output=True,
+                            text=True, timeout=300)
+    assert output.returncode == 0, output.stderr[-3000:]
+    lines = output.stdout.strip().splitlines()
+    assert lines[-2] == "apple_envs.registration:make_env"  # ours while ap_gym is not imported
+    assert lines[-1] == "ap_gym:make ['ApGymIdsWarning']"  # ap_gym's once it is, said once, nothing overridden
+    quickstart = Path(__file__).resolve().parents[1] / "examples" / "quickstart.py"
+    result = subprocess.run([sys.executable, str(quickstart), "--steps", "48", "--eval-episodes", "2", "--out",
+                             str(tmp_path / "run")], env=environment, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0 and "final accuracy" in result.stdout, result.stderr[-3000:]
