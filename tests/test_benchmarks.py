@@ -1,5 +1,6 @@
 """Functions of the diagnostic scripts in benchmarks/."""
 
+import json
 import cv2
 import numpy as np
 import pytest
@@ -99,3 +100,31 @@ def test_touch_statistics_read_a_synthetic_tactile_mnist_gif_and_our_env(tmp_pat
     assert 0.0 < touch_statistics.Reading.of(ours).rows()["touch rate"][0] <= 1.0
     on_plate, viewed = our_digits["larger side, on the plate (cm)"][0], our_digits["larger side, 3-D view (cm)"][0]
     assert 1.4 < on_plate <= 10.0 and on_plate < viewed < on_plate + 1.0
+
+
+def test_the_results_page_is_written_from_the_curves(tmp_path, monkeypatch):
+    from benchmarks import results_page
+
+    from sb3_apple.experiments.paper import PaperCurves
+
+    results = tmp_path / "results"
+    for seed, rows in ((0, ["5000,0.5,0.6", "10000,0.8,0.9"]), (1, ["5000,0.7,0.8"])):  # seed 1 is behind
+        run = results / "circle" / "CircleSquare-v0" / "runs" / "crossq" / f"seed_{seed}"
+        run.mkdir(parents=True)
+        (run / "curve.csv").write_text("step,accuracy_final,train_accuracy_final\n" + "\n".join(rows) + "\n")
+    (results / "circle" / "results.json").write_text(json.dumps({
+        "title": "CircleSquare", "env": "CircleSquare-v0", "methods": ["crossq", "sac"], "protocol": "p",
+        "machine": "m", "wall_time": {"crossq": "1 h"}, "commands": ["sb3-apple reproduce ..."], "notes": ["n.md"]}))
+    (results / "superseded" / "old").mkdir(parents=True)
+    (results / "speed.csv").write_text("date,cpu,what,ours,theirs,ratio,command,note\nd,c,w,2,1,2.0x,cmd,n.md\n")
+    (results / "open_questions.md").write_text("## Open questions\n")
+    paper = tmp_path / "paper" / "CircleSquare-v0" / "crossq"
+    paper.mkdir(parents=True)
+    (paper / "train_final.csv").write_text("x,y_mean,y_std\n0,0.5,0.1\n10000,0.7,0.3\n")
+    monkeypatch.setattr(results_page, "RESULTS", results)
+    monkeypatch.setattr(results_page, "PAGE", tmp_path / "RESULTS.md")
+    text = results_page.page(PaperCurves(tmp_path / "paper"))
+    # both seeds at 5K, the last step they share; the paper interpolated there
+    assert "| crossq | 2 | 5K | 0.600 +- 0.100 | 0.700 +- 0.100 | - | 0.600 +- 0.200 | 1 h |" in text
+    assert "| sac | 0 | - | (no row yet) |" in text
+    assert "| 2.0x |" in text and "`superseded/old`" in text and "## Open questions" in text
