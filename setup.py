@@ -62,5 +62,6 @@ setup(
         "sweep": ["ray>=2.60,<3"],  # sb3-apple reproduce --backend ray
         "tune": ["optuna>=5.1,<6"],  # sb3-apple tune
         "apgym": ["ap-gym>=0.7", "aiohttp>=3.9"],
+        "docs": ["sphinx>=8,<10", "sphinx-rtd-theme>=3,<4", "myst-parser>=4,<6"],  # sphinx-build -W docs/api ...
     },
 )

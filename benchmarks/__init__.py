@@ -1,1 +1,1 @@
-"""Throughput, diagnostic and experiment scripts; each runs as ``python benchmarks/<name>.py`` (see README.md)."""
+"""Throughput, diagnostic and maintenance scripts; each runs as ``python benchmarks/<name>.py`` (index: README.md here)."""

@@ -2,7 +2,7 @@
 build (the first start, into an empty cache) and to load (a later start, from the cache).
 
     python benchmarks/env_throughput.py                      # the glimpse and tactile tasks
-    python benchmarks/env_throughput.py --ids CIFAR10-v0     # needs the CIFAR-10 binaries in $APPLE_DATA_DIR
+    python benchmarks/env_throughput.py --env CIFAR10-v0     # needs the CIFAR-10 binaries in $APPLE_DATA_DIR
 """
 
 import argparse
@@ -41,14 +41,14 @@ def steps_per_second(env: gym.Env | gym.vector.VectorEnv, num_steps: int) -> flo
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
-    parser.add_argument("--ids", nargs="+", default=DEFAULT_IDS, help="env ids to time")
+    parser.add_argument("--env", nargs="+", default=DEFAULT_IDS, help="env ids to time")
     parser.add_argument("--steps", type=int, default=5000, help="steps per measurement (batched: steps of the batch)")
-    parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 4, 16], help="batch sizes to time")
+    parser.add_argument("--n-envs", type=int, nargs="+", default=[1, 4, 16], help="batch sizes to time")
     parser.add_argument("--cache", default=None, help="object cache folder (default: a fresh one, to time the build)")
     args = parser.parse_args()
     os.environ["APPLE_ENVS_CACHE"] = args.cache or tempfile.mkdtemp(prefix="apple_envs_bench_")
     print(f"{'id':<32} {'mode':<14} {'steps/s':>10}")
-    for env_id in args.ids:
+    for env_id in args.env:
         start = time.perf_counter()
         env = gym.make(env_id)
         first_start = time.perf_counter() - start
@@ -58,7 +58,7 @@ def main() -> None:
         print(f"{env_id:<32} {'later start':<14} {later_start:>9.2f}s")
         rate = steps_per_second(env, args.steps)
         print(f"{env_id:<32} {'gym.make':<14} {rate:>10.0f}")
-        for num_envs in args.num_envs:
+        for num_envs in args.n_envs:
             rate = steps_per_second(gym.make_vec(env_id, num_envs=num_envs), max(args.steps // num_envs, 50))
             print(f"{env_id:<32} {f'make_vec x{num_envs}':<14} {rate:>10.0f}")
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The prepared GPU check (README, "GPU check"): on a bare machine with CUDA, Python 3.12, torch and numpy, install
+# The prepared GPU check (benchmarks/README.md, "GPU check"): on a bare machine with CUDA, Python 3.12, torch and numpy, install
 # the other dependencies from the wheels in benchmarks/gpu_wheels/, then time the updates on CUDA (both algorithms,
 # both inputs) and a 20K-step TactileMNIST-v0 AppleCrossQ training on the paper's 5M-step schedule. Everything goes
 # to one log, in under 8 minutes.

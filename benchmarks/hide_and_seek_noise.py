@@ -40,7 +40,7 @@ def base_returns(env: gym.vector.VectorEnv, episodes: int, move: bool, seed: int
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--episodes", type=int, default=16_000, help="episodes per policy")
-    parser.add_argument("--num-envs", type=int, default=64, help="batched envs")
+    parser.add_argument("--n-envs", type=int, default=64, help="batched envs")
     args = parser.parse_args()
     envs = {"ours": "apple_envs/CircleSquareHideAndSeek-v0"}
     if importlib.util.find_spec("ap_gym") is not None:
@@ -49,7 +49,7 @@ def main() -> None:
         envs["ap_gym"] = "CircleSquareHideAndSeek-v0"  # importing ap_gym re-registers the plain id as its own
     print(f"{'env':<8} {'policy':<7} {'mean':>7} {'std. error':>10} {'per-episode std':>15}")
     for name, env_id in envs.items():
-        env = gym.make_vec(env_id, num_envs=args.num_envs, vectorization_mode="vector_entry_point")
+        env = gym.make_vec(env_id, num_envs=args.n_envs, vectorization_mode="vector_entry_point")
         for policy, move in (("random", True), ("still", False)):
             returns = base_returns(env, args.episodes, move, seed=0 if move else 1)
             error = returns.std() / np.sqrt(len(returns))

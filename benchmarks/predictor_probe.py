@@ -1,7 +1,7 @@
 """Can a run's predictor learn from the touches in its replay buffer? Train the prediction loss alone and watch.
 
     python benchmarks/predictor_probe.py --model ckpt.zip --buffer ckpt_replay_buffer.npz --method sac \\
-        --updates 30000 --learning-rate 3e-4 --eval-every 3000 --csv probe_sac.csv
+        --updates 30000 --learning-rate 3e-4 --eval-every 3000 --out probe_sac.csv
     python benchmarks/predictor_probe.py --model ckpt.zip --buffer other_run_replay_buffer.npz --method sac ...
 
 From the saved model's weights and optimizer state, only the prediction loss is stepped (the path that APPLE-RND
@@ -109,7 +109,7 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=3000, help="updates between scorings of the held-out set")
     parser.add_argument("--holdout", type=int, default=512, help="newest episodes of the buffer, never trained on")
     parser.add_argument("--seed", type=int, default=0, help="seed of the batches' sampling")
-    parser.add_argument("--csv", type=Path, help="write the rows here too")
+    parser.add_argument("--out", type=Path, help="a CSV file to write the rows to as well")
     args = parser.parse_args()
 
     torch.manual_seed(args.seed)
@@ -118,8 +118,8 @@ def main() -> None:
     print(f"{args.buffer}: {model.replay_buffer.num_episodes} episodes, {args.holdout} held out; "
           f"batch {model.batch_size} episodes, learning rate {args.learning_rate:g}", flush=True)
     rows = probe(model, args.updates, args.eval_every, args.learning_rate, args.holdout, args.seed)
-    if args.csv is not None:
-        with args.csv.open("w", newline="") as file:
+    if args.out is not None:
+        with args.out.open("w", newline="") as file:
             writer = csv.DictWriter(file, fieldnames=list(rows[0]))
             writer.writeheader()
             writer.writerows({key: np.format_float_positional(value, 6) if isinstance(value, float) else value

@@ -1,7 +1,7 @@
 """Write ``benchmarks/RESULTS.md``, the results page, from the committed curves, so that no table drifts from its data.
 
-    python benchmarks/results_page.py            # rewrites benchmarks/RESULTS.md
-    python benchmarks/results_page.py --check    # exits 1 if the committed page is not what the data gives
+    python benchmarks/results_page.py            # rewrites benchmarks/RESULTS.md and the README's results table
+    python benchmarks/results_page.py --check    # exits 1 if either is not what the data gives
 
 Each folder of ``benchmarks/results/`` with a ``results.json`` (title, env, methods, protocol, machine, wall time,
 commands, notes) becomes a section: one table of every method at the last step all its seeds reached (ours mean +-
@@ -25,6 +25,8 @@ from sb3_apple.experiments.paper import PaperCurves, default_paper_curves, read_
 
 RESULTS = Path(__file__).resolve().parent / "results"
 PAGE = Path(__file__).resolve().parent / "RESULTS.md"
+README = Path(__file__).resolve().parents[1] / "README.md"
+TABLE_START, TABLE_END = "<!-- results-table -->", "<!-- /results-table -->"
 # The metric of each env's figures in the paper (accuracy elsewhere), and whether lower is better
 METRICS = {"TactileMNISTVolume-v0": "error", "Toolbox-v0": "error"}
 
@@ -47,6 +49,25 @@ def paper_at(paper: PaperCurves, env: str, method: str, kind: str, step: float) 
     return f"{np.interp(step, curve['x'], curve['y_mean']):.3f} +- {np.interp(step, curve['x'], curve['y_std']):.3f}"
 
 
+def rows(folder: Path, paper: PaperCurves) -> list[list[str]]:
+    """One row per method of the folder: method, seeds, env steps, ours eval / train final, the paper's eval / train
+    final, all at the last step that every seed reached."""
+    meta = json.loads((folder / "results.json").read_text())
+    env = meta["env"]
+    metric = METRICS.get(env, "accuracy")
+    table = []
+    for method in meta["methods"]:
+        curves = seed_curves(folder / env, method)
+        if not curves:
+            table.append([method, "0", "-", "(no row yet)", "", "", ""])
+            continue
+        step = min(c["step"][-1] for c in curves)
+        table.append([method, str(len(curves)), f"{int(step / 1000)}K", at_step(curves, f"{metric}_final", step),
+                      at_step(curves, f"train_{metric}_final", step), paper_at(paper, env, method, "eval", step),
+                      paper_at(paper, env, method, "train", step)])
+    return table
+
+
 def section(folder: Path, paper: PaperCurves) -> list[str]:
     meta = json.loads((folder / "results.json").read_text())
     env = meta["env"]
@@ -58,17 +79,8 @@ def section(folder: Path, paper: PaperCurves) -> list[str]:
         f"paper, eval final | paper, train final | wall time |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for method in meta["methods"]:
-        curves = seed_curves(env_dir, method)
-        if not curves:
-            lines.append(f"| {method} | 0 | - | (no row yet) | | | | |")
-            continue
-        step = min(c["step"][-1] for c in curves)  # the last step that every seed reached
-        lines.append(
-            f"| {method} | {len(curves)} | {int(step / 1000)}K | {at_step(curves, f'{metric}_final', step)} | "
-            f"{at_step(curves, f'train_{metric}_final', step)} | {paper_at(paper, env, method, 'eval', step)} | "
-            f"{paper_at(paper, env, method, 'train', step)} | {meta['wall_time'].get(method, '-')} |"
-        )
+    for row in rows(folder, paper):
+        lines.append("| " + " | ".join([*row, meta["wall_time"].get(row[0], "-")]) + " |")
     plot = env_dir / "curves.png"
     if plot.exists():
         lines += ["", f"![{env}]({plot.relative_to(PAGE.parent).as_posix()})"]
@@ -99,9 +111,8 @@ def page(paper: PaperCurves) -> str:
         "what was tried on the way: `docs/notes/`.",
         "",
     ]
-    for folder in sorted(RESULTS.iterdir(), key=lambda f: (f.name != "circle_square", f.name)):
-        if (folder / "results.json").exists():
-            lines += section(folder, paper)
+    for folder in current_folders():
+        lines += section(folder, paper)
     lines += speed_table()
     lines += [*(RESULTS / "open_questions.md").read_text().strip().splitlines(), ""]
     superseded = sorted(p.name for p in (RESULTS / "superseded").iterdir() if p.is_dir() or p.suffix == ".csv")
@@ -109,6 +120,28 @@ def page(paper: PaperCurves) -> str:
               "Measured on earlier defaults or digits and kept as they were (each folder's README says why): "
               + ", ".join(f"`superseded/{name}`" for name in superseded) + ".", ""]
     return "\n".join(lines)
+
+
+def current_folders() -> list[Path]:
+    return sorted((f for f in RESULTS.iterdir() if (f / "results.json").exists()),
+                  key=lambda f: (f.name != "circle_square", f.name))
+
+
+def readme_table(paper: PaperCurves) -> str:
+    """The README's results table: every row of the page, one line each."""
+    lines = ["| env | method | seeds | env steps | ours, eval final | ours, train final | paper, eval final | "
+             "paper, train final |", "|---|---|---|---|---|---|---|---|"]
+    for folder in current_folders():
+        env = json.loads((folder / "results.json").read_text())["env"]
+        note = " (generated table)" if env == "MHSB-v0" else ""
+        lines += ["| " + " | ".join([env + note, *row]) + " |" for row in rows(folder, paper) if row[1] != "0"]
+    return "\n".join(lines)
+
+
+def readme(paper: PaperCurves) -> str:
+    text = README.read_text()
+    start, end = text.index(TABLE_START) + len(TABLE_START), text.index(TABLE_END)
+    return text[:start] + "\n" + readme_table(paper) + "\n" + text[end:]
 
 
 def main() -> None:
@@ -120,13 +153,15 @@ def main() -> None:
     paper = PaperCurves(args.paper_curves)
     if paper.folder is None:
         raise SystemExit("The paper's curves are needed for the page's paper columns: pass --paper-curves.")
-    text = page(paper)
+    written = {PAGE: page(paper), README: readme(paper)}
     if args.check:
-        if PAGE.read_text() != text:
-            sys.exit(f"{PAGE} is not what the committed curves give: run python benchmarks/results_page.py")
+        stale = [str(path) for path, text in written.items() if path.read_text() != text]
+        if stale:
+            sys.exit(f"{', '.join(stale)}: not what the committed curves give; run python benchmarks/results_page.py")
         return
-    PAGE.write_text(text)
-    print(f"wrote {PAGE}")
+    for path, text in written.items():
+        path.write_text(text)
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -202,7 +202,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="apple_envs/TactileMNIST-test-v0", help="our tactile env id")
     parser.add_argument("--episodes", type=int, default=96, help="random episodes of our env")
-    parser.add_argument("--num-envs", type=int, default=16)
+    parser.add_argument("--n-envs", type=int, default=16)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE",
                         help="env arguments, e.g. digits=sklearn")
@@ -211,7 +211,7 @@ def main() -> None:
     args = parser.parse_args()
     env_kwargs = dict(item.split("=", 1) for item in args.env_kwargs)
 
-    episodes, digits = read_env(args.env, args.episodes, args.num_envs, args.seed, env_kwargs)
+    episodes, digits = read_env(args.env, args.episodes, args.n_envs, args.seed, env_kwargs)
     columns = {f"ours ({args.env}, {len(episodes)} episodes)": {**Reading.of(episodes).rows(), **digits}}
     if args.gif:
         gifs = [read_gif(path) for path in args.gif]

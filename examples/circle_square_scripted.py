@@ -16,13 +16,13 @@ from sb3_apple.cli.common import HelpFormatter
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--episodes", type=int, default=2000, help="evaluation episodes per policy")
-    parser.add_argument("--num-envs", type=int, default=16, help="batched envs")
+    parser.add_argument("--n-envs", type=int, default=16, help="batched envs")
     parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes")
     args = parser.parse_args()
 
     results = {}
     for policy in ("gradient", "random"):
-        agent = CircleSquareScriptedAgent(CircleSquareVectorEnv(args.num_envs), policy, seed=args.seed)
+        agent = CircleSquareScriptedAgent(CircleSquareVectorEnv(args.n_envs), policy, seed=args.seed)
         results[policy] = evaluate_agent(agent, args.episodes, seed=args.seed, progress=True)
     print(f"\nCircleSquare-v0, {args.episodes} episodes per policy")
     print(f"{'policy':<10} {'final accuracy':>15} {'average accuracy':>17}")
