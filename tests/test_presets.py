@@ -61,10 +61,10 @@ def test_a_preset_refuses_what_it_cannot_run_when_it_is_made(overrides, error, m
 
 
 @pytest.mark.parametrize("name", ["AppleSAC", "AppleCrossQ", "ApplePPO", "HAM", "AppleGrid"])
-def test_every_constructor_argument_is_documented_where_the_class_is(name):
+def test_every_constructor_argument_is_documented_in_the_class_or_its_constructor(name):
     import sb3_apple
 
     algorithm = getattr(sb3_apple, name)
     arguments = set(inspect.signature(algorithm.__init__).parameters) - {"self", "_init_setup_model", "policy"}
-    documented = set(re.findall(r":param (\w+):", algorithm.__doc__ or ""))
+    documented = set(re.findall(r":param (\w+):", (algorithm.__doc__ or "") + (algorithm.__init__.__doc__ or "")))
     assert arguments == documented, f"{name}: undocumented {arguments - documented}, stale {documented - arguments}"

@@ -18,6 +18,7 @@ source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 exclude_patterns = ["_build"]
 html_theme = "sphinx_rtd_theme"  # SB3's
 autodoc_member_order = "bysource"
+autoclass_content = "both"  # the class docstring, then its constructor's arguments
 autodoc_default_options = {"members": True, "show-inheritance": True}
 autodoc_typehints = "description"
 autodoc_inherit_docstrings = False  # SB3's own docstrings of the base classes are not ours to check
