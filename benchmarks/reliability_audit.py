@@ -1,4 +1,4 @@
-"""The reliability audit: what users and accidents do to a run, counted, for the table in ``RESULTS.md``.
+"""The reliability audit: what users and accidents do to a run, counted (docs/notes/2026-12-16_reliability_audit.md).
 
     python benchmarks/reliability_audit.py --steps-per-id 4000 --kills 9 --out /tmp/audit
 

@@ -60,7 +60,7 @@ class _KeysFirstAttention(torch.autograd.Function):
     in the ViT) barely vectorizes, and over the keys-first dimension it runs on contiguous query vectors instead.
     The backward pass is written out on contiguous 3-D operands, since autograd's bmm backward on the head-split views
     of a block fell back to one copy per matrix. Together these made a ViT block's attention about 1.8x faster
-    (benchmarks/RESULTS.md).
+    (docs/notes/2026-12-16_update_throughput_against_commit_74e3cc5_side_by_side.md).
     """
 
     @staticmethod

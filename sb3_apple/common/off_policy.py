@@ -123,7 +123,7 @@ class EpisodicOffPolicyAlgorithm(ActivePerceptionBase, _OffPolicyBase):
         :param torch_threads: torch's intra-op threads while this model learns on the CPU (``torch.set_num_threads``,
             set at each ``learn`` call; process-wide). Default 1: APPLE's kernels are too small to gain from more
             (at most 1.2x with 2 threads on an idle 2-core box) and lose 7-12x when the cores are shared
-            (benchmarks/RESULTS.md). ``None`` leaves torch's setting alone. Ignored on other devices.
+            (docs/notes/2026-12-13_update_throughput.md). ``None`` leaves torch's setting alone. Ignored on other devices.
         :param preset_overrides: Any field of :class:`sb3_apple.common.presets.ApplePreset` (``batch_size``,
             ``actor_learning_rate``, ``initial_utd``, ``learning_starts``, ...); the rest comes from the paper's preset
             for this algorithm and the env's observations. An unknown keyword raises ``TypeError`` naming the fields.
