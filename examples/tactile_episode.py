@@ -28,8 +28,9 @@ def raster_action(t: int, leg: int = 4) -> np.ndarray:
     return np.array([1.0 if phase < leg else -1.0, 0.0, 0.0], np.float32)
 
 
-def episode_frames(env_id: str, seed: int, snapshots: list[int]) -> list[np.ndarray]:
-    env = gym.make(env_id, render_mode="rgb_array")
+def episode_frames(env_id: str, seed: int, snapshots: list[int], max_objects: int | None = None) -> list[np.ndarray]:
+    kwargs = {} if max_objects is None or env_id.startswith("Toolbox") else {"max_objects": max_objects}
+    env = gym.make(env_id, render_mode="rgb_array", **kwargs)
     env.reset(seed=seed)
     prediction = np.zeros(env.action_space["prediction"].shape, np.float32)
     frames = []
@@ -44,10 +45,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("tactile_envs.png"), help="image to write")
     parser.add_argument("--seed", type=int, default=0, help="seed of the episodes")
+    parser.add_argument("--max-objects", type=int, default=None,
+                        help="digits to build per task (default: all; fewer start faster, another digit may be drawn)")
     args = parser.parse_args()
     rows = []
     for env_id in ENV_IDS:
-        frames = episode_frames(env_id, args.seed, snapshots=[4, 8, 16])
+        frames = episode_frames(env_id, args.seed, snapshots=[4, 8, 16], max_objects=args.max_objects)
         row = np.concatenate(frames, axis=1)
         cv2.putText(row, env_id, (4, row.shape[0] - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2, cv2.LINE_AA)
         rows.append(row)

@@ -33,18 +33,22 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the model, its envs and its evaluations")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch CPU threads (default 1: more gain little on small boxes and lose much when shared)")
+    parser.add_argument("--max-objects", type=int, default=None,
+                        help="digits per split (default: all 4,000 and 1,000; fewer start faster, for a trial)")
     args = parser.parse_args()
 
+    env_kwargs = {} if args.max_objects is None else {"max_objects": args.max_objects}
     algorithm = METHODS[args.method].algorithm
     checkpoint = args.out / "checkpoint"
     model = load_checkpoint(algorithm, checkpoint, tensorboard_log=str(args.out / "tb"))
     if model is not None:
-        model.set_env(make_active_perception_vec_env(ENV_ID, model.n_envs))
+        model.set_env(make_active_perception_vec_env(ENV_ID, model.n_envs, env_kwargs))
         print(f"resuming {checkpoint}.json at {model.num_timesteps} steps")
     else:
         extra = {} if args.buffer_size is None else {"buffer_size": args.buffer_size}
         model = algorithm(
             ENV_ID,
+            env_kwargs=env_kwargs,
             schedule_horizon=args.steps,  # the UTD and learning-rate schedules span the whole run
             learning_starts=args.learning_starts,
             tensorboard_log=str(args.out / "tb"),
@@ -54,7 +58,7 @@ def main() -> None:
     model.torch_threads = args.threads  # learn() applies it
     callbacks = [
         # Evaluates on TactileMNIST-test-v0: digits the agent never trains on.
-        AppleEvalCallback(ENV_ID, args.eval_every, args.eval_episodes, log_path=args.out / "eval.csv"),
+        AppleEvalCallback(ENV_ID, args.eval_every, args.eval_episodes, env_kwargs=env_kwargs, log_path=args.out / "eval.csv"),
         AtomicCheckpointCallback(args.checkpoint_every, checkpoint, save_replay_buffer=True),
     ]
     remaining = args.steps - model.num_timesteps
@@ -62,7 +66,8 @@ def main() -> None:
         model.learn(remaining, callback=callbacks, reset_num_timesteps=model.num_timesteps == 0,
                     tb_log_name=args.method, progress_bar=True)  # the callback checkpoints the final state
 
-    results = evaluate_active_perception(model, make_active_perception_vec_env("TactileMNIST-test-v0", 8), args.eval_episodes)
+    results = evaluate_active_perception(model, make_active_perception_vec_env("TactileMNIST-test-v0", 8, env_kwargs),
+                                          args.eval_episodes)
     print(f"TactileMNIST-test-v0 after {model.num_timesteps} steps: final accuracy {results['accuracy_final']:.3f}, "
           f"average accuracy {results['accuracy_avg']:.3f}")
 

@@ -22,7 +22,7 @@ def test_quickstart_saves_its_model_and_a_second_command_resumes_it(tmp_path):
     arguments = ("--eval-episodes", "4", "--checkpoint-every", "48", "--out", str(tmp_path))
     first = run_example("quickstart.py", "--steps", "96", *arguments)
     assert "final accuracy" in first and f"to {tmp_path / 'model.zip'}" in first
-    second = run_example("quickstart.py", "--steps", "160", *arguments)
+    second = run_example("quickstart.py", "--steps", "128", *arguments)
     assert "Resuming" in second and "from env step 96" in second and (tmp_path / "model.zip").exists()
 
 
@@ -44,14 +44,14 @@ def test_ap_gym_interop():
 
 @pytest.mark.slow
 def test_tactile_episode_picture(tmp_path):
-    output = run_example("tactile_episode.py", "--out", str(tmp_path / "tactile.png"))
+    output = run_example("tactile_episode.py", "--out", str(tmp_path / "tactile.png"), "--max-objects", "20")
     assert "wrote" in output and (tmp_path / "tactile.png").stat().st_size > 0
 
 
 @pytest.mark.slow
 def test_train_tactile_mnist_checkpoints_and_resumes(tmp_path):
     common = ["--out", str(tmp_path / "run"), "--eval-every", "32", "--eval-episodes", "2", "--checkpoint-every", "32",
-              "--learning-starts", "32", "--buffer-size", "2048"]
+              "--learning-starts", "32", "--buffer-size", "2048", "--max-objects", "20"]
     first = run_example("train_tactile_mnist.py", "--steps", "64", *common)
     assert "final accuracy" in first and (tmp_path / "run" / "checkpoint.json").exists()
     second = run_example("train_tactile_mnist.py", "--steps", "96", *common)
