@@ -2,35 +2,22 @@
 
 from __future__ import annotations
 
-import json
 import os
-import zipfile
-from pathlib import Path
 from typing import Any
 
 import sb3_apple
-from sb3_apple.common.save_util import current_class_name
+from sb3_apple.common.save_util import read_model_data
 
 
 def saved_class_name(path: str | os.PathLike) -> str:
     """The name of the algorithm class that wrote the model file ``path`` (its current name, if it was renamed)."""
-    path = Path(path)
-    if path.suffix != ".zip" and not path.exists():
-        path = path.with_name(path.name + ".zip")
-    try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path} does not exist; expected a model file written by save().") from None
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:
-        raise ValueError(f"{path} is not a model file written by save() ({type(error).__name__}: {error}).") from error
-    name = data.get("_saved_by") if isinstance(data, dict) else None
-    if not isinstance(name, str):
+    path, _, name = read_model_data(path)
+    if name is None:
         raise ValueError(
             f"{path} does not say which class wrote it (a file of another library, or of sb3-apple before 2026-12-16): "
             "load it with that class's load(), e.g. AppleCrossQ.load(path)."
         )
-    return current_class_name(name)
+    return name
 
 
 def load_model(path: str | os.PathLike, env: Any = None, **kwargs: Any) -> Any:

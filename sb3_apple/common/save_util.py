@@ -45,6 +45,26 @@ def current_class_name(name: str) -> str:
     return RENAMED_CLASSES.get(name, name)
 
 
+def read_model_data(path: str | os.PathLike) -> tuple[Path, dict[str, Any], str | None]:
+    """The model file at ``path`` (``.zip`` may be left out), its ``data`` JSON, and the current name of the class
+    that saved it (None in files that do not say); a missing file raises ``FileNotFoundError``, anything that is not
+    a model file one ``ValueError`` naming it."""
+    path = Path(path)
+    if path.suffix != ".zip" and not path.exists():
+        path = path.with_name(path.name + ".zip")
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist; expected a model file written by save().")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:
+        raise ValueError(f"{path} is not a model file written by save() ({type(error).__name__}: {error}).") from error
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} is not a model file written by save() (its data is not a mapping).")
+    saved_by = data.get("_saved_by")
+    return path, data, current_class_name(saved_by) if isinstance(saved_by, str) else None
+
+
 def load_checked(
     cls: type[ActivePerceptionBase], load: Any, path: str | os.PathLike, trusted: bool = False, **kwargs: Any
 ) -> Any:
@@ -55,19 +75,7 @@ def load_checked(
     :mod:`sb3_apple.common.safe_load` and handed to ``load`` as ``custom_objects`` (the policy class is ``cls``'s own),
     so that SB3 unpickles nothing. ``trusted=True`` is SB3's own loading, for files you wrote yourself whose fields
     hold objects the allowlist refuses (a custom schedule function, say)."""
-    path = Path(path)
-    if path.suffix != ".zip" and not path.exists():
-        path = path.with_name(path.name + ".zip")
-    if not path.exists():
-        raise FileNotFoundError(f"{path} does not exist.")
-    try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:
-        raise ValueError(f"{path} is not a model file written by save() ({type(error).__name__}: {error}).") from error
-    saved_by = data.get("_saved_by") if isinstance(data, dict) else None
-    if isinstance(saved_by, str):
-        saved_by = current_class_name(saved_by)
+    path, data, saved_by = read_model_data(path)
     if saved_by is not None and saved_by != cls.__name__:
         raise ValueError(f"{path} holds an {saved_by} model: load it with {saved_by}.load, not {cls.__name__}.load.")
     if not trusted:
