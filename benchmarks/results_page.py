@@ -6,7 +6,9 @@
 Each folder of ``benchmarks/results/`` with a ``results.json`` (title, env, methods, protocol, machine, wall time,
 commands, notes) becomes a section: one table of every method at the last step all its seeds reached (ours mean +-
 std over seeds, the paper's 5-seed mean +- std interpolated at the same step) and the folder's overlay plot
-(``curves.png``, drawn by ``sb3-apple report``). ``speed.csv`` becomes the speed table and ``open_questions.md`` closes
+(``curves.png``, drawn by ``sb3-apple report``); a folder whose ``results.json`` names ``theirs`` sets our seeds beside
+the authors' code instead (``sb3_apple.experiments.take_off``; plot ``take_off.png``, drawn by
+``benchmarks/take_off.py report``). ``speed.csv`` becomes the speed table and ``open_questions.md`` closes
 the page. Folders under ``superseded/`` are listed, not tabulated.
 """
 
@@ -21,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from sb3_apple.cli.common import HelpFormatter
+from sb3_apple.experiments import take_off
 from sb3_apple.experiments.paper import PaperCurves, default_paper_curves, read_columns
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -74,14 +77,18 @@ def section(folder: Path, paper: PaperCurves) -> list[str]:
     env_dir = folder / env
     metric = METRICS.get(env, "accuracy")
     lines = [f"## {meta['title']}", "", f"Protocol: {meta['protocol']}.", "", f"Machine: {meta['machine']}.", ""]
-    lines += [
-        f"| method | seeds | env steps | ours, eval final {metric} | ours, train final {metric} | "
-        f"paper, eval final | paper, train final | wall time |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for row in rows(folder, paper):
-        lines.append("| " + " | ".join([*row, meta["wall_time"].get(row[0], "-")]) + " |")
-    plot = env_dir / "curves.png"
+    if "theirs" in meta:
+        lines += take_off.report(folder, paper, plot=False)
+        plot = env_dir / "take_off.png"
+    else:
+        lines += [
+            f"| method | seeds | env steps | ours, eval final {metric} | ours, train final {metric} | "
+            f"paper, eval final | paper, train final | wall time |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for row in rows(folder, paper):
+            lines.append("| " + " | ".join([*row, meta["wall_time"].get(row[0], "-")]) + " |")
+        plot = env_dir / "curves.png"
     if plot.exists():
         lines += ["", f"![{env}]({plot.relative_to(PAGE.parent).as_posix()})"]
     lines += ["", "Commands:", "", *(f"    {command}" for command in meta["commands"]), ""]
@@ -131,11 +138,15 @@ def readme_table(paper: PaperCurves) -> str:
     """The README's results table: every row of the page, one line each."""
     lines = ["| env | method | seeds | env steps | ours, eval final | ours, train final | paper, eval final | "
              "paper, train final |", "|---|---|---|---|---|---|---|---|"]
+    verdicts = []
     for folder in current_folders():
-        env = json.loads((folder / "results.json").read_text())["env"]
-        note = " (generated table)" if env == "MHSB-v0" else ""
-        lines += ["| " + " | ".join([env + note, *row]) + " |" for row in rows(folder, paper) if row[1] != "0"]
-    return "\n".join(lines)
+        meta = json.loads((folder / "results.json").read_text())
+        if "theirs" in meta:
+            verdicts.append(f"{meta['title']}: {take_off.folder_verdict(folder)}")
+            continue
+        note = " (generated table)" if meta["env"] == "MHSB-v0" else ""
+        lines += ["| " + " | ".join([meta["env"] + note, *row]) + " |" for row in rows(folder, paper) if row[1] != "0"]
+    return "\n".join([*lines, *(f"\n{verdict}" for verdict in verdicts)])
 
 
 def readme(paper: PaperCurves) -> str:

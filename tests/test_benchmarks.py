@@ -128,3 +128,58 @@ def test_the_results_page_is_written_from_the_curves(tmp_path, monkeypatch):
     assert "| crossq | 2 | 5K | 0.600 +- 0.100 | 0.700 +- 0.100 | - | 0.600 +- 0.200 | 1 h |" in text
     assert "| sac | 0 | - | (no row yet) |" in text
     assert "| 2.0x |" in text and "`superseded/old`" in text and "## Open questions" in text
+
+
+def test_the_authors_seeds_are_read_from_their_tensorboard_files_and_set_beside_ours(tmp_path, monkeypatch):
+    """benchmarks/take_off.py: a resumed run of the authors' code has two tensorboard files whose logger steps overlap
+    (the later one wins); the windows, the take-off steps and the verdict follow from both sides' curves."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    from benchmarks import results_page
+    from benchmarks import take_off as take_off_script
+    from sb3_apple.experiments import take_off
+    from sb3_apple.experiments.paper import PaperCurves
+
+    def their_run(path, accuracy_by_step):
+        """Two starts of one run: the first logs to step 9 and is killed, the second resumes from step 5."""
+        for start, stop in ((0, 10), (5, len(accuracy_by_step))):
+            writer = SummaryWriter(str(path))
+            for step in range(start, stop):
+                writer.add_scalar("axes/train_env_steps", 500.0 * (step + 1), step)
+                value = accuracy_by_step[step] if start or step < 5 else -1.0  # lost steps, redone by the resume
+                writer.add_scalar("train_env/final_accuracy", value, step)
+            writer.close()
+
+    folder = tmp_path / "results"
+    theirs = folder / "CircleSquare-v0" / "theirs" / "sac"
+    for seed, take_off_at in ((2, 9), (3, 14)):  # from logger step 9 (env step 5K) and 14 (7.5K) on at 0.9
+        run = tmp_path / f"jax_{seed}"
+        their_run(run, [0.5] * take_off_at + [0.9] * (20 - take_off_at))
+        take_off_script.write_theirs(run, theirs / f"seed_{seed}.csv")
+    steps, values = take_off_script.extract_theirs(tmp_path / "jax_2")
+    np.testing.assert_array_equal(steps, 500.0 * np.arange(1, 21))
+    assert (values >= 0).all()  # the killed start's values of steps 5-9 were replaced
+    for seed, take_off_row in ((0, 3), (1, 2)):  # ours: rows every 2.5K, take-off at 7.5K and 5K
+        run = folder / "CircleSquare-v0" / "runs" / "sac" / f"seed_{seed}"
+        run.mkdir(parents=True)
+        rows = [f"{2500 * (i + 1)},0.5,{0.85 if i >= take_off_row - 1 else 0.4}" for i in range(3)]
+        (run / "curve.csv").write_text("step,accuracy_final,train_accuracy_final\n" + "\n".join(rows) + "\n")
+    (folder / "results.json").write_text(json.dumps({
+        "title": "SAC beside theirs", "env": "CircleSquare-v0", "theirs": "sac", "protocol": "p", "machine": "m",
+        "commands": ["sb3-apple reproduce ..."], "notes": ["n.md"]}))
+    lines = take_off.report(folder, PaperCurves(None), plot=True)
+    # theirs: the mean of the values logged at 2.5K < step <= 5K (seed 2: 0.5 four times, then 0.9)
+    assert "| 5K | 0.625 +- 0.225 (2) | 0.540 +- 0.040 (2) | - |" in lines
+    assert "| ours | 0: 7.5K | 1: 5K |" in lines and "| theirs | 2: 7.5K | 3: 10K |" in lines
+    assert lines[-1] == ("Verdict: our seeds reach 0.8 train final at 6.2K +- 1.2K env steps (mean +- std over 2 "
+                         "seeds), the authors' at 8.8K +- 1.2K (2 seeds): ours 2.5K earlier, more than the seeds' "
+                         "spread (1.2K, the pooled std): a difference beyond seed spread, to be found in the code.")
+    assert (folder / "CircleSquare-v0" / "take_off.png").stat().st_size > 0
+    # the results page shows the same, and the README's table ends with the verdict
+    monkeypatch.setattr(results_page, "RESULTS", tmp_path)
+    monkeypatch.setattr(results_page, "PAGE", tmp_path / "RESULTS.md")
+    section = results_page.section(folder, PaperCurves(None))
+    assert lines[-1] in section and "![CircleSquare-v0](results/CircleSquare-v0/take_off.png)" in section
+    assert results_page.readme_table(PaperCurves(None)).endswith("SAC beside theirs: " + lines[-1][len("Verdict: "):])
+    # a side that has not taken off yet leaves the verdict open
+    assert "have not reached" in take_off.verdict([5000.0, float("nan")], [7500.0], 0.8)

@@ -1,0 +1,163 @@
+"""Seeds of ours beside seeds of the authors' released code: when does each seed's training accuracy take off?
+
+A results folder of this kind has a ``results.json`` with ``"theirs": "<method>"`` (plus the usual title, env,
+protocol, machine, commands, notes), our seeds' ``curve.csv`` under ``<env>/runs/<method>/seed_<n>/`` and the
+authors' under ``<env>/theirs/<method>/seed_<n>.csv`` (``benchmarks/take_off.py extract`` writes them from their
+tensorboard files). ``benchmarks/results_page.py`` makes it a section of ``RESULTS.md``.
+
+The two sides log training accuracy differently, so each window of ``width`` env steps reads them as the earlier
+comparison did (``docs/notes/2026-12-16_sac_on_circlesquare_v0_the_authors_code_beside_ours.md``): ours is SB3's mean
+over the last 100 training episodes at the window's end (the ``train_accuracy_final`` of ``curve.csv``), theirs the
+mean of the values their logger wrote in the window (each a mean over a few training episodes). A seed takes off at
+the first window whose value reaches ``threshold``. Spreads are the std over seeds, as elsewhere on the results page.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sb3_apple.experiments.paper import PaperCurves, read_columns
+
+THRESHOLD = 0.8
+WINDOW = 2500
+
+
+@dataclass
+class Side:
+    """One side's seeds, each as its windows' values (NaN where a seed has no value)."""
+
+    name: str
+    seeds: list[str]
+    windows: np.ndarray  # (seeds, windows)
+
+    def take_off(self, ends: np.ndarray, threshold: float) -> list[float]:
+        """Per seed, the end of the first window at or above ``threshold`` (NaN if none)."""
+        return [float(ends[np.argmax(row >= threshold)]) if np.any(row >= threshold) else float("nan")
+                for row in self.windows]
+
+
+def our_windows(curve: dict[str, np.ndarray], ends: np.ndarray) -> np.ndarray:
+    """Our ``train_accuracy_final`` at each window's end; NaN where the curve has no row there (a run evaluated less
+    often, or not yet so far)."""
+    by_step = dict(zip(curve["step"].astype(int), curve["train_accuracy_final"], strict=True))
+    return np.array([by_step.get(int(end), np.nan) for end in ends])
+
+
+def their_windows(curve: dict[str, np.ndarray], ends: np.ndarray, width: int) -> np.ndarray:
+    """The mean of the authors' values logged in each window ``(end - width, end]``; NaN for a window without one."""
+    values = []
+    for end in ends:
+        inside = (curve["step"] > end - width) & (curve["step"] <= end)
+        values.append(float(np.mean(curve["train_accuracy_final"][inside])) if inside.any() else np.nan)
+    return np.array(values)
+
+
+def load_sides(folder: Path, width: int = WINDOW) -> tuple[dict, np.ndarray, Side, Side]:
+    """The folder's ``results.json``, the windows' ends (to the longest run's last step) and both sides' windows."""
+    meta = json.loads((folder / "results.json").read_text())
+    env_dir, method = folder / meta["env"], meta["theirs"]
+    ours = {path.parent.name: read_columns(path) for path in sorted((env_dir / "runs" / method).glob("seed_*/curve.csv"))}
+    theirs = {path.stem: read_columns(path) for path in sorted((env_dir / "theirs" / method).glob("seed_*.csv"))}
+    if not ours or not theirs:
+        raise FileNotFoundError(f"{folder}: needs our curves under {env_dir / 'runs' / method}/seed_*/curve.csv and "
+                                f"theirs under {env_dir / 'theirs' / method}/seed_*.csv (take_off.py extract).")
+    last = max(max(c["step"][-1] for c in ours.values()), max(c["step"][-1] for c in theirs.values()))
+    ends = np.arange(width, int(last) + 1, width)
+    return (meta, ends,
+            Side("ours", list(ours), np.array([our_windows(c, ends) for c in ours.values()])),
+            Side("theirs", list(theirs), np.array([their_windows(c, ends, width) for c in theirs.values()])))
+
+
+def spread(values: np.ndarray) -> str:
+    """``mean +- std (seeds)`` of the seeds that have a value."""
+    values = values[~np.isnan(values)]
+    if len(values) == 0:
+        return "-"
+    return f"{values.mean():.3f} +- {values.std():.3f} ({len(values)})" if len(values) > 1 else f"{values[0]:.3f} (1)"
+
+
+def kilo(step: float) -> str:
+    return "-" if np.isnan(step) else f"{step / 1000:g}K"
+
+
+def verdict(ours: list[float], theirs: list[float], threshold: float) -> str:
+    """Whether our seeds take off earlier or later than theirs by more than the seeds' spread."""
+    a, b = np.array(ours), np.array(theirs)
+    if np.isnan(a).any() or np.isnan(b).any():
+        missing = int(np.isnan(a).sum() + np.isnan(b).sum())
+        return f"{missing} seed(s) have not reached {threshold} yet, so the take-off steps cannot be compared."
+    difference = a.mean() - b.mean()
+    pooled = float(np.sqrt((a.var() + b.var()) / 2)) if len(a) > 1 and len(b) > 1 else float("nan")
+    summary = (f"our seeds reach {threshold} train final at {a.mean() / 1000:.1f}K +- {a.std() / 1000:.1f}K env "
+               f"steps (mean +- std over {len(a)} seeds), the authors' at {b.mean() / 1000:.1f}K +- "
+               f"{b.std() / 1000:.1f}K ({len(b)} seeds): ours {abs(difference) / 1000:.1f}K "
+               f"{'earlier' if difference < 0 else 'later'}")
+    if np.isnan(pooled):
+        return summary + "; one seed a side gives no spread to compare with."
+    within = abs(difference) <= pooled
+    return (summary + f", {'within' if within else 'more than'} the seeds' spread ({pooled / 1000:.1f}K, the pooled "
+            "std)" + (": our SAC matches theirs within seed spread." if within else
+                      ": a difference beyond seed spread, to be found in the code."))
+
+
+def folder_verdict(folder: Path, width: int = WINDOW, threshold: float = THRESHOLD) -> str:
+    """The verdict of :func:`report` alone (for the README)."""
+    _, ends, ours, theirs = load_sides(folder, width)
+    return verdict(ours.take_off(ends, threshold), theirs.take_off(ends, threshold), threshold)
+
+
+def report(folder: Path, paper: PaperCurves, width: int = WINDOW, threshold: float = THRESHOLD,
+           plot: bool = True) -> list[str]:
+    """The markdown of the folder's comparison (windows table, take-off table, verdict); draws ``take_off.png``."""
+    meta, ends, ours, theirs = load_sides(folder, width)
+    env, method = meta["env"], meta["theirs"]
+    band = paper.curve(env, method, "train_final")
+    lines = ["| env steps | ours, train final (seeds) | theirs, train final (seeds) | paper, train final |",
+             "|---|---|---|---|"]
+    for i, end in enumerate(ends):
+        paper_cell = (f"{np.interp(end, band['x'], band['y_mean']):.3f} +- {np.interp(end, band['x'], band['y_std']):.3f}"
+                      if band is not None else "-")
+        lines.append(f"| {kilo(end)} | {spread(ours.windows[:, i])} | {spread(theirs.windows[:, i])} | {paper_cell} |")
+    our_take_off, their_take_off = ours.take_off(ends, threshold), theirs.take_off(ends, threshold)
+    lines += ["", f"First window at or above {threshold} train final, per seed:", "",
+              "| side | " + " | ".join(["seed"] * max(len(ours.seeds), len(theirs.seeds))) + " |",
+              "|---|" + "---|" * max(len(ours.seeds), len(theirs.seeds))]
+    for side, steps in ((ours, our_take_off), (theirs, their_take_off)):
+        lines.append(f"| {side.name} | " + " | ".join(f"{seed.removeprefix('seed_')}: {kilo(step)}"
+                                                        for seed, step in zip(side.seeds, steps, strict=True)) + " |")
+    lines += ["", "Verdict: " + verdict(our_take_off, their_take_off, threshold)]
+    if plot:
+        draw(folder / env / "take_off.png", ends, ours, theirs, band, threshold, f"{env}, {method}")
+    return lines
+
+
+def draw(path: Path, ends: np.ndarray, ours: Side, theirs: Side, band: dict | None, threshold: float,
+         title: str) -> None:
+    """Every seed's windows, both sides, over the paper's band and the take-off threshold."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(figsize=(7, 4))
+    if band is not None:
+        axes.fill_between(band["x"], band["y_mean"] - band["y_std"], band["y_mean"] + band["y_std"], color="0.85",
+                          label="paper, mean +- std (5 seeds)")
+    for side, color in ((ours, "tab:blue"), (theirs, "tab:orange")):
+        for seed, row in zip(side.seeds, side.windows, strict=True):
+            known = ~np.isnan(row)
+            axes.plot(ends[known], row[known], color=color, alpha=0.6, lw=1,
+                      label=f"{side.name}, {len(side.seeds)} seeds" if seed == side.seeds[0] else None)
+    axes.axhline(threshold, color="0.4", ls=":", lw=1)
+    axes.set_xlim(0, ends[-1])
+    axes.set_xlabel("env steps")
+    axes.set_ylabel("train final accuracy")
+    axes.set_title(title)
+    axes.legend(loc="lower right")
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
