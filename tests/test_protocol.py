@@ -32,6 +32,9 @@ def rollout_actions(env: gym.Env, steps: int, seed: int) -> list[dict]:
     return [space.sample() for _ in range(steps)]
 
 
+# A prediction action is unbounded (logits, a regression target), as in ap_gym: check_env would say so for every id.
+@pytest.mark.filterwarnings("ignore:.*Box action space (minimum|maximum) value is -?infinity:UserWarning")
+@pytest.mark.filterwarnings("ignore:.*recommend using a symmetric and normalized space:UserWarning")
 def test_check_env(env_id):
     env = gym.make(env_id, render_mode="rgb_array")
     check_env(env.unwrapped, skip_render_check=False)
