@@ -173,7 +173,8 @@ def test_the_authors_seeds_are_read_from_their_tensorboard_files_and_set_beside_
     assert "| ours | 0: 7.5K | 1: 5K |" in lines and "| theirs | 2: 7.5K | 3: 10K |" in lines
     assert lines[-1] == ("Verdict: our seeds reach 0.8 train final at 6.2K +- 1.2K env steps (mean +- std over 2 "
                          "seeds), the authors' at 8.8K +- 1.2K (2 seeds): ours 2.5K earlier, more than the seeds' "
-                         "spread (1.2K, the pooled std): a difference beyond seed spread, to be found in the code.")
+                         "spread (1.2K, the pooled std); an exact permutation test of the mean difference (all 6 "
+                         "splits of the seeds) gives p = 0.67, so at 2 + 2 seeds it is not told from chance.")
     assert (folder / "CircleSquare-v0" / "take_off.png").stat().st_size > 0
     # the results page shows the same, and the README's table ends with the verdict
     monkeypatch.setattr(results_page, "RESULTS", tmp_path)
@@ -183,3 +184,6 @@ def test_the_authors_seeds_are_read_from_their_tensorboard_files_and_set_beside_
     assert results_page.readme_table(PaperCurves(None)).endswith("SAC beside theirs: " + lines[-1][len("Verdict: "):])
     # a side that has not taken off yet leaves the verdict open
     assert "have not reached" in take_off.verdict([5000.0, float("nan")], [7500.0], 0.8)
+    # the test counts every split: 4 + 4 seeds that do not overlap are the most extreme 2 of 70 splits
+    assert take_off.permutation_p(np.array([1.0, 2, 3, 4]), np.array([5.0, 6, 7, 8])) == (2 / 70, 70)
+    assert take_off.verdict([1.0, 2, 3, 4], [5.0, 6, 7, 8], 0.8).endswith("p = 0.03: a difference to be found in the code.")

@@ -15,6 +15,7 @@ the first window whose value reaches ``threshold``. Spreads are the std over see
 from __future__ import annotations
 
 import json
+from itertools import combinations
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -84,8 +85,22 @@ def kilo(step: float) -> str:
     return "-" if np.isnan(step) else f"{step / 1000:g}K"
 
 
-def verdict(ours: list[float], theirs: list[float], threshold: float) -> str:
-    """Whether our seeds take off earlier or later than theirs by more than the seeds' spread."""
+def permutation_p(ours: np.ndarray, theirs: np.ndarray) -> tuple[float, int]:
+    """Two-sided exact permutation test of the difference in mean take-off step: the share of the ways to split the
+    pooled seeds into groups of these sizes whose means differ at least as much as observed, and that number of splits.
+
+    With a few seeds a side no distribution can be assumed, and every split can be counted (20 for 3 + 3 seeds).
+    """
+    pooled = np.concatenate([ours, theirs])
+    observed = abs(ours.mean() - theirs.mean())
+    splits = [np.isin(np.arange(len(pooled)), chosen) for chosen in combinations(range(len(pooled)), len(ours))]
+    as_far = sum(abs(pooled[split].mean() - pooled[~split].mean()) >= observed - 1e-9 for split in splits)
+    return as_far / len(splits), len(splits)
+
+
+def verdict(ours: list[float], theirs: list[float], threshold: float, alpha: float = 0.05) -> str:
+    """Whether our seeds take off earlier or later than theirs by more than the seeds' spread (the pooled std), and
+    whether an exact permutation test at level ``alpha`` tells that difference from chance."""
     a, b = np.array(ours), np.array(theirs)
     if np.isnan(a).any() or np.isnan(b).any():
         missing = int(np.isnan(a).sum() + np.isnan(b).sum())
@@ -98,10 +113,13 @@ def verdict(ours: list[float], theirs: list[float], threshold: float) -> str:
                f"{'earlier' if difference < 0 else 'later'}")
     if np.isnan(pooled):
         return summary + "; one seed a side gives no spread to compare with."
-    within = abs(difference) <= pooled
-    return (summary + f", {'within' if within else 'more than'} the seeds' spread ({pooled / 1000:.1f}K, the pooled "
-            "std)" + (": our SAC matches theirs within seed spread." if within else
-                      ": a difference beyond seed spread, to be found in the code."))
+    p, splits = permutation_p(a, b)
+    test = (f"; an exact permutation test of the mean difference (all {splits} splits of the seeds) gives p = {p:.2f}"
+            + (f", so at {len(a)} + {len(b)} seeds it is not told from chance." if p > alpha else
+               ": a difference to be found in the code."))
+    if abs(difference) <= pooled:
+        return summary + f", within the seeds' spread ({pooled / 1000:.1f}K, the pooled std): our SAC matches theirs" + test
+    return summary + f", more than the seeds' spread ({pooled / 1000:.1f}K, the pooled std)" + test
 
 
 def folder_verdict(folder: Path, width: int = WINDOW, threshold: float = THRESHOLD) -> str:
