@@ -15,8 +15,8 @@ the first window whose value reaches ``threshold``. Spreads are the std over see
 from __future__ import annotations
 
 import json
-from itertools import combinations
 from dataclasses import dataclass
+from itertools import combinations
 from pathlib import Path
 
 import numpy as np
