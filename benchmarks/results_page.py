@@ -7,7 +7,7 @@ Each folder of ``benchmarks/results/`` with a ``results.json`` (title, env, meth
 commands, notes) becomes a section: one table of every method at the last step all its seeds reached (ours mean +-
 std over seeds, the paper's 5-seed mean +- std interpolated at the same step) and the folder's overlay plot
 (``curves.png``, drawn by ``sb3-apple report``); a folder whose ``results.json`` names ``theirs`` sets our seeds beside
-the authors' code instead (``sb3_apple.experiments.take_off``; plot ``take_off.png``, drawn by
+the authors' code instead (``sb3_apple.experiments.take_off``; plots ``take_off.png`` and ``signals.png``, drawn by
 ``benchmarks/take_off.py report``). ``speed.csv`` becomes the speed table and ``open_questions.md`` closes
 the page. Folders under ``superseded/`` are listed, not tabulated.
 """
@@ -79,7 +79,7 @@ def section(folder: Path, paper: PaperCurves) -> list[str]:
     lines = [f"## {meta['title']}", "", f"Protocol: {meta['protocol']}.", "", f"Machine: {meta['machine']}.", ""]
     if "theirs" in meta:
         lines += take_off.report(folder, paper, plot=False)
-        plot = env_dir / "take_off.png"
+        plots = [env_dir / "take_off.png", env_dir / "signals.png"]
     else:
         lines += [
             f"| method | seeds | env steps | ours, eval final {metric} | ours, train final {metric} | "
@@ -88,9 +88,10 @@ def section(folder: Path, paper: PaperCurves) -> list[str]:
         ]
         for row in rows(folder, paper):
             lines.append("| " + " | ".join([*row, meta["wall_time"].get(row[0], "-")]) + " |")
-        plot = env_dir / "curves.png"
-    if plot.exists():
-        lines += ["", f"![{env}]({plot.relative_to(PAGE.parent).as_posix()})"]
+        plots = [env_dir / "curves.png"]
+    for plot in plots:
+        if plot.exists():
+            lines += ["", f"![{env}]({plot.relative_to(PAGE.parent).as_posix()})"]
     lines += ["", "Commands:", "", *(f"    {command}" for command in meta["commands"]), ""]
     lines += ["Details: " + ", ".join(f"[{Path(note).stem}](../{note})" for note in meta["notes"]) + ".", ""]
     return lines

@@ -132,7 +132,8 @@ def test_the_results_page_is_written_from_the_curves(tmp_path, monkeypatch):
 
 def test_the_authors_seeds_are_read_from_their_tensorboard_files_and_set_beside_ours(tmp_path, monkeypatch):
     """benchmarks/take_off.py: a resumed run of the authors' code has two tensorboard files whose logger steps overlap
-    (the later one wins); the windows, the take-off steps and the verdict follow from both sides' curves."""
+    (the later one wins); the windows, the take-off steps and the verdict follow from both sides' curves, and the
+    signals that both sides logged (here the temperature) are set side by side."""
     from torch.utils.tensorboard import SummaryWriter
 
     from benchmarks import results_page
@@ -148,6 +149,7 @@ def test_the_authors_seeds_are_read_from_their_tensorboard_files_and_set_beside_
                 writer.add_scalar("axes/train_env_steps", 500.0 * (step + 1), step)
                 value = accuracy_by_step[step] if start or step < 5 else -1.0  # lost steps, redone by the resume
                 writer.add_scalar("train_env/final_accuracy", value, step)
+                writer.add_scalar("sac/actor/alpha", 0.5 if step % 2 else 0.7, step)
             writer.close()
 
     folder = tmp_path / "results"
@@ -155,35 +157,51 @@ def test_the_authors_seeds_are_read_from_their_tensorboard_files_and_set_beside_
     for seed, take_off_at in ((2, 9), (3, 14)):  # from logger step 9 (env step 5K) and 14 (7.5K) on at 0.9
         run = tmp_path / f"jax_{seed}"
         their_run(run, [0.5] * take_off_at + [0.9] * (20 - take_off_at))
-        take_off_script.write_theirs(run, theirs / f"seed_{seed}.csv")
-    steps, values = take_off_script.extract_theirs(tmp_path / "jax_2")
+        take_off_script.write_extract(run, theirs / f"seed_{seed}.csv")
+    side, steps, values = take_off_script.extract(tmp_path / "jax_2")
+    assert side == "theirs" and set(values) == {"train_accuracy_final", "alpha"}
     np.testing.assert_array_equal(steps, 500.0 * np.arange(1, 21))
-    assert (values >= 0).all()  # the killed start's values of steps 5-9 were replaced
+    assert (values["train_accuracy_final"] >= 0).all()  # the killed start's values of steps 5-9 were replaced
     for seed, take_off_row in ((0, 3), (1, 2)):  # ours: rows every 2.5K, take-off at 7.5K and 5K
         run = folder / "CircleSquare-v0" / "runs" / "sac" / f"seed_{seed}"
         run.mkdir(parents=True)
         rows = [f"{2500 * (i + 1)},0.5,{0.85 if i >= take_off_row - 1 else 0.4}" for i in range(3)]
         (run / "curve.csv").write_text("step,accuracy_final,train_accuracy_final\n" + "\n".join(rows) + "\n")
+        writer = SummaryWriter(str(run / "tb" / "sac_1"))  # ours logs against env steps
+        for step in range(1250, 7501, 1250):
+            writer.add_scalar("train/ent_coef", 0.1 * (seed + 1), step)
+        writer.close()
+        take_off_script.write_extract(run, run / "signals.csv")
+    assert take_off_script.extract(run)[0] == "ours"
+    running = folder / "CircleSquare-v0" / "runs" / "sac" / "seed_2"  # at 2.5K of 7.5K: shown, not counted
+    running.mkdir(parents=True)
+    (running / "curve.csv").write_text("step,accuracy_final,train_accuracy_final\n2500,0.5,0.4\n")
     (folder / "results.json").write_text(json.dumps({
-        "title": "SAC beside theirs", "env": "CircleSquare-v0", "theirs": "sac", "protocol": "p", "machine": "m",
-        "commands": ["sb3-apple reproduce ..."], "notes": ["n.md"]}))
+        "title": "SAC beside theirs", "env": "CircleSquare-v0", "theirs": "sac", "steps": 7500, "protocol": "p",
+        "machine": "m", "commands": ["sb3-apple reproduce ..."], "notes": ["n.md"]}))
     lines = take_off.report(folder, PaperCurves(None), plot=True)
     # theirs: the mean of the values logged at 2.5K < step <= 5K (seed 2: 0.5 four times, then 0.9)
     assert "| 5K | 0.625 +- 0.225 (2) | 0.540 +- 0.040 (2) | - |" in lines
-    assert "| ours | 0: 7.5K | 1: 5K |" in lines and "| theirs | 2: 7.5K | 3: 10K |" in lines
-    assert lines[-1] == ("Verdict: our seeds reach 0.8 train final at 6.2K +- 1.2K env steps (mean +- std over 2 "
-                         "seeds), the authors' at 8.8K +- 1.2K (2 seeds): ours 2.5K earlier, more than the seeds' "
-                         "spread (1.2K, the pooled std); an exact permutation test of the mean difference (all 6 "
-                         "splits of the seeds) gives p = 0.67, so at 2 + 2 seeds it is not told from chance.")
-    assert (folder / "CircleSquare-v0" / "take_off.png").stat().st_size > 0
+    assert "| ours | 0: 7.5K | 1: 5K | 2: - |" in lines and "| theirs | 2: 7.5K | 3: 10K |" in lines
+    verdict = next(line for line in lines if line.startswith("Verdict: "))
+    assert verdict == ("Verdict: our seeds reach 0.8 train final at 6.2K +- 1.2K env steps (mean +- std over 2 "
+                       "seeds), the authors' at 8.8K +- 1.2K (2 seeds): ours 2.5K earlier, more than the seeds' "
+                       "spread (1.2K, the pooled std); an exact permutation test of the mean difference (all 6 "
+                       "splits of the seeds) gives p = 0.67, so at 2 + 2 seeds it is not told from chance. Still "
+                       "running, not counted: ours 2 (at 2.5K).")
+    # the temperature, the one signal both sides logged: ours 0.1 and 0.2 (seeds 0, 1), theirs 0.7 and 0.5 in turn
+    assert "| env steps | temperature alpha, ours | temperature alpha, theirs |" in lines
+    assert "| 5K | 0.15 +- 0.05 (2) | 0.58 +- 0 (2) |" in lines  # theirs: 0.5, 0.7, 0.5, 0.7, 0.5 at 3K-5K
+    for plot in ("take_off.png", "signals.png"):
+        assert (folder / "CircleSquare-v0" / plot).stat().st_size > 0
     # the results page shows the same, and the README's table ends with the verdict
     monkeypatch.setattr(results_page, "RESULTS", tmp_path)
     monkeypatch.setattr(results_page, "PAGE", tmp_path / "RESULTS.md")
     section = results_page.section(folder, PaperCurves(None))
-    assert lines[-1] in section and "![CircleSquare-v0](results/CircleSquare-v0/take_off.png)" in section
-    assert results_page.readme_table(PaperCurves(None)).endswith("SAC beside theirs: " + lines[-1][len("Verdict: "):])
+    assert verdict in section and "![CircleSquare-v0](results/CircleSquare-v0/signals.png)" in section
+    assert results_page.readme_table(PaperCurves(None)).endswith("SAC beside theirs: " + verdict[len("Verdict: "):])
     # a side that has not taken off yet leaves the verdict open
-    assert "have not reached" in take_off.verdict([5000.0, float("nan")], [7500.0], 0.8)
+    assert "did not reach" in take_off.verdict([5000.0, float("nan")], [7500.0], 0.8)
     # the test counts every split: 4 + 4 seeds that do not overlap are the most extreme 2 of 70 splits
     assert take_off.permutation_p(np.array([1.0, 2, 3, 4]), np.array([5.0, 6, 7, 8])) == (2 / 70, 70)
     assert take_off.verdict([1.0, 2, 3, 4], [5.0, 6, 7, 8], 0.8).endswith("p = 0.03: a difference to be found in the code.")

@@ -411,3 +411,34 @@ def test_row20_temperature_loss_is_linear_in_alpha(form):
         assert float(gradient) == pytest.approx(expected, rel=1e-5)
     with pytest.raises(ValueError, match=r"temperature_loss must be one of \('alpha', 'log_alpha'\)"):
         AppleSAC("apple_envs/CircleSquare-v0", temperature_loss="alpha_squared", **SMALL)
+
+
+def test_row24_targets_follow_the_online_networks_after_the_actor_steps_and_layer_norms_use_flax_eps():
+    """The authors Polyak-average the target networks at the end of each gradient step, after its actor steps, so the
+    target backbone takes in the actor's change of the shared backbone at once; their LayerNorms keep Flax's epsilon."""
+    model = AppleSAC("apple_envs/CircleSquare-v0", schedule_horizon=5000, **SMALL)
+    model.learn(96)
+    policy = model.policy
+    policy.set_training_mode(True)
+    model.n_critic_updates = model.preset.policy_delay - 1  # the next update has its actor round
+    target_before = _parameters(policy.backbone_target)
+    before_actor: list[torch.Tensor] = []
+    actor_steps = model._actor_steps
+
+    def spy_actor_steps(batch, alpha):
+        before_actor.extend(_parameters(policy.backbone))
+        actor_steps(batch, alpha)
+
+    model._actor_steps = spy_actor_steps
+    model._update(model.replay_buffer.sample(4))
+    assert before_actor and _changed(before_actor, policy.backbone)  # the actor steps moved the shared backbone
+    # An actor step moves a weight by about its learning rate, so the two orders differ by about tau * 5e-5, near
+    # float32's resolution: compare the distances to both candidates instead of one tolerance.
+    after, other = 0.0, 0.0
+    for before, critic_stepped, online, target in zip(target_before, before_actor, policy.backbone.parameters(),
+                                                   policy.backbone_target.parameters(), strict=True):
+        after += float(((1 - model.tau) * before + model.tau * online - target).abs().sum())
+        other += float(((1 - model.tau) * before + model.tau * critic_stepped - target).abs().sum())
+    assert after < other / 10
+    norms = [m for m in policy.modules() if isinstance(m, torch.nn.LayerNorm)]
+    assert norms and all(norm.eps == 1e-6 for norm in norms)

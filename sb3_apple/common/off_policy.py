@@ -2,8 +2,8 @@
 with history, and ``train()`` (``on_policy.py`` is the on-policy half, for PPO and HAM).
 
 The algorithms differ only in how the critic values the current and next states
-(:meth:`EpisodicOffPolicyAlgorithm._critic_values`) and in what follows a critic step
-(:meth:`EpisodicOffPolicyAlgorithm._after_critic_step`); everything else, the training math included, is here once.
+(:meth:`EpisodicOffPolicyAlgorithm._critic_values`) and in what ends an update
+(:meth:`EpisodicOffPolicyAlgorithm._after_update`); everything else, the training math included, is here once.
 """
 
 from __future__ import annotations
@@ -466,8 +466,8 @@ class EpisodicOffPolicyAlgorithm(ActivePerceptionBase, _OffPolicyBase):
         steps that exist (``valid``, the flattened ``batch.mask``)."""
         raise NotImplementedError(f"{type(self).__name__} must define how its critics value states (see AppleCrossQ).")
 
-    def _after_critic_step(self) -> None:
-        """Hook after each critic optimizer step (SAC: Polyak-update the target networks)."""
+    def _after_update(self) -> None:
+        """Hook at the end of each update, after its actor steps (SAC: Polyak-update the target networks)."""
 
     def train(self, gradient_steps: int, batch_size: int) -> None:
         """Run the updates due for ``gradient_steps`` new env transitions at the current UTD ratio."""
@@ -485,13 +485,15 @@ class EpisodicOffPolicyAlgorithm(ActivePerceptionBase, _OffPolicyBase):
         self._log_train_stats(num_updates, time.perf_counter() - start)
 
     def _update(self, batch: EpisodeBatch) -> None:
-        """One critic update (steps 1-3) and, every ``policy_delay``-th, a round of actor steps (step 4)."""
+        """One critic update (steps 1-3), every ``policy_delay``-th a round of actor steps (step 4), then the hook
+        that ends an update (step 5)."""
         alpha = self.log_ent_coef.exp().detach()
         if self.trains_critic:
             self._critic_step(batch, alpha)
         self.n_critic_updates += 1
         if self.n_critic_updates % self.policy_delay == 0:
             self._actor_steps(batch, alpha)
+        self._after_update()
 
     def _critic_step(self, batch: EpisodeBatch, alpha: torch.Tensor) -> None:
         """One critic update on ``batch`` (steps 1-3 of the update)."""
@@ -527,9 +529,9 @@ class EpisodicOffPolicyAlgorithm(ActivePerceptionBase, _OffPolicyBase):
         target_q = (rewards.reshape(-1)[valid] + self.gamma * not_done * next_value).detach()
         critic_loss = cast(torch.Tensor, sum(((q - target_q) ** 2).mean() for q in q_now))  # sum of tensors: a tensor
         self._record("critic_loss", critic_loss)
+        self._record("q_value", q_now.mean())
         self._record("reward_recomputed", masked_mean(rewards, mask))
         self._step(policy.critic_optimizer, critic_loss)
-        self._after_critic_step()
 
     def _actor_steps(self, batch: EpisodeBatch, alpha: torch.Tensor) -> None:
         """``actor_steps_per_round`` actor steps on ``batch`` (step 4 of the update)."""

@@ -29,6 +29,7 @@ WEIGHT_INITS = ("flax", "torch")
 _TRUNCATED_NORMAL_STD = 0.87962566103423978
 VIT_INITIALIZER_RANGE = 0.02  # the authors' ViT (as Hugging Face's): patch, CLS and position scale
 VIT_MIN_PIXELS = 101  # as the authors' code: smaller images (5x5 glimpses) are flattened instead
+LAYER_NORM_EPS = 1e-6  # Flax's nn.LayerNorm default, which every LayerNorm of the authors' code keeps (torch: 1e-5)
 
 
 @functools.lru_cache(maxsize=64)
@@ -207,10 +208,10 @@ class PreLNBlock(nn.Module):
             raise ValueError(f"width={width} must be divisible by num_heads={num_heads}.")
         self.num_heads, self.dropout, self.causal = num_heads, dropout, causal
         self.shared_attention_dropout = shared_attention_dropout
-        self.attention_norm = nn.LayerNorm(width)
+        self.attention_norm = nn.LayerNorm(width, eps=LAYER_NORM_EPS)
         self.qkv = nn.Linear(width, 3 * width)
         self.attention_output = nn.Linear(width, width)
-        self.mlp_norm = nn.LayerNorm(width)
+        self.mlp_norm = nn.LayerNorm(width, eps=LAYER_NORM_EPS)
         self.mlp = nn.Sequential(
             nn.Linear(width, feedforward_dim),
             nn.ReLU(),
@@ -460,7 +461,7 @@ class QNetwork(nn.Module):
             if kind == "batch_renorm":
                 return BatchRenorm1d(width, momentum=0.01, warmup_steps=renorm_warmup_steps)
             if kind == "layer_norm":
-                return nn.LayerNorm(width)
+                return nn.LayerNorm(width, eps=LAYER_NORM_EPS)
             return nn.Identity()
 
         self.input_dim = state_dim + action_dim

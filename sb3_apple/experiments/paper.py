@@ -25,9 +25,10 @@ PAPER_METHODS = {"ppo": "ppo_long", "ppo_lstm": "ppo_ham_long", "rand_act_sac": 
 
 
 def read_columns(path: Path) -> dict[str, np.ndarray]:
+    """A CSV's columns as float arrays; an empty cell (a value not logged at that step) is NaN."""
     with path.open() as file:
         rows = list(csv.DictReader(file))
-    return {key: np.array([float(row[key]) for row in rows]) for key in rows[0]} if rows else {}
+    return {key: np.array([float(row[key]) if row[key] else np.nan for row in rows]) for key in rows[0]} if rows else {}
 
 
 class PaperCurves:

@@ -51,7 +51,8 @@ class AppleSAC(EpisodicOffPolicyAlgorithm, SAC):  # type: ignore[misc]  # the mi
             q_next = self.policy.q_values(target_states, next_actions, target=True)
         return q_now, q_next
 
-    def _after_critic_step(self) -> None:
+    def _after_update(self) -> None:
+        # After the actor steps, as in the authors' code: the target backbone takes in their change at once.
         polyak_update(self._online_parameters, self._target_parameters, self.tau)
         for target, online in zip(self._target_buffers, self._online_buffers, strict=False):
             target.copy_(online)
