@@ -8,7 +8,7 @@ import torch
 from helpers import SMALL
 
 import apple_envs  # noqa: F401
-from benchmarks import information_check, predictor_probe, touch_rate, touch_statistics
+from benchmarks import information_check, init_statistics, predictor_probe, touch_rate, touch_statistics
 from sb3_apple import AppleSAC
 
 
@@ -205,3 +205,21 @@ def test_the_authors_seeds_are_read_from_their_tensorboard_files_and_set_beside_
     # the test counts every split: 4 + 4 seeds that do not overlap are the most extreme 2 of 70 splits
     assert take_off.permutation_p(np.array([1.0, 2, 3, 4]), np.array([5.0, 6, 7, 8])) == (2 / 70, 70)
     assert take_off.verdict([1.0, 2, 3, 4], [5.0, 6, 7, 8], 0.8).endswith("p = 0.03: a difference to be found in the code.")
+
+
+def test_init_statistics_score_a_known_network_output_and_read_random_episodes(tmp_path, capsys):
+    """benchmarks/init_statistics.py: uniform logits score one bit, the entropy is -log pi; the episodes file holds
+    17 observations per episode and our policy's statistics are read from it."""
+    states = np.full((2, 3, 4), 2.0)
+    row = init_statistics.statistics(states, np.zeros((2, 3, 2)), np.array([0, 1]), np.full((2, 3), -1.5),
+                                     np.array([1.0, 3.0]))
+    assert row["state_rms"] == 2.0 and row["cross_entropy_bits"] == pytest.approx(1.0)
+    assert row["entropy"] == 1.5 and row["q_mean"] == 2.0 and row["q_std"] == 1.0
+    path = tmp_path / "episodes.npz"
+    init_statistics.write_episodes(path, episodes=3)
+    capsys.readouterr()
+    data = np.load(path)
+    assert data["glimpse"].shape == (3, 17, 5, 5, 1) and data["actions"].shape == (3, 16, 2) and len(data["labels"]) == 3
+    init_statistics.ours(path, seeds=2)
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 3 and "+-" in json.loads(lines[-1])["state_rms"]  # one line per seed, then mean +- std
