@@ -12,8 +12,8 @@ over the last 100 training episodes at the window's end (the ``train_accuracy_fi
 mean of the values their logger wrote in the window (each a mean over a few training episodes). A seed takes off at
 the first window whose value reaches ``threshold``. Spreads are the std over seeds, as elsewhere on the results page.
 
-The signals of the two updates (:data:`SIGNALS`: temperature, entropy, critic and prediction losses) are read the same
-way on both sides, as the mean of the values logged in each window: ours from ``signals.csv`` beside each
+The signals of the two updates (:data:`SIGNALS`: temperature, entropy, critic and prediction losses, Q) are read the
+same way on both sides, as the mean of the values logged in each window: ours from ``signals.csv`` beside each
 ``curve.csv``, theirs from further columns of their seed's CSV (``benchmarks/take_off.py extract`` writes both). Each
 logged value covers the last few updates before it (ours every 68 env steps on CircleSquare, theirs about every 250).
 """
