@@ -136,6 +136,7 @@ def test_pre_ln_block_equals_torchs_transformer_encoder_layer_with_the_same_weig
     width, heads, feedforward, steps = 32, 8, 48, 17
     ours = PreLNBlock(width, heads, feedforward, dropout=0.0, causal=causal).double()
     reference = torch.nn.TransformerEncoderLayer(width, heads, feedforward, dropout=0.0, activation="relu",
+                                                 layer_norm_eps=ours.attention_norm.eps,  # Flax's 1e-6
                                                  batch_first=True, norm_first=True).double()
     with torch.no_grad():
         reference.self_attn.in_proj_weight.copy_(ours.qkv.weight)

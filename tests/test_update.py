@@ -45,6 +45,7 @@ def test_a_sac_critic_step_regresses_on_the_soft_bellman_target_and_moves_the_ta
         expected = sum(((q - y) ** 2).mean() for q in q_now)
     torch.manual_seed(5)  # the step's only random draw is the same a'
     model._critic_step(batch, alpha)
+    model._after_update()  # the end of the update (no actor round here): the targets follow
     torch.testing.assert_close(model._train_stats["critic_loss"][-1], expected)
     torch.testing.assert_close(model._train_stats["reward_recomputed"][-1],
                                (rewards * batch.mask).sum() / batch.mask.sum())
@@ -63,6 +64,7 @@ def test_sac_targets_copy_the_normalization_statistics_rather_than_average_them(
         if buffer.is_floating_point():
             buffer.add_(1.0)  # statistics that differ from the targets'
     model._critic_step(model.replay_buffer.sample(4), torch.tensor(0.1))
+    model._after_update()
     for target, online in zip(model._target_buffers, model._online_buffers, strict=True):
         torch.testing.assert_close(target, online, rtol=0, atol=0)
 

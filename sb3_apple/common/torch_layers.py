@@ -182,8 +182,8 @@ class ObservationEncoder(nn.Module):
 class PreLNBlock(nn.Module):
     """A pre-LN transformer block on ``scaled_dot_product_attention`` (one fused attention call per block).
 
-    Equivalent to ``nn.TransformerEncoderLayer(norm_first=True, activation="relu")``, with less per-call overhead,
-    which dominates at the small sizes of APPLE's models.
+    Equivalent to ``nn.TransformerEncoderLayer(norm_first=True, activation="relu", layer_norm_eps=1e-6)``, with less
+    per-call overhead, which dominates at the small sizes of APPLE's models.
 
     :param width: Token width.
     :param num_heads: Attention heads.
