@@ -36,8 +36,8 @@ def statistics(states: np.ndarray, logits: np.ndarray, labels: np.ndarray, log_p
                q_values: np.ndarray) -> dict[str, float]:
     """The printed statistics of one initialisation (``states`` and ``logits`` ``(B, T, .)``, ``log_prob`` ``(B, T)``
     summed over action dimensions, ``q_values`` any shape)."""
-    log_softmax = logits - np.log(np.exp(logits - logits.max(-1, keepdims=True)).sum(-1, keepdims=True)) \
-        - logits.max(-1, keepdims=True)
+    shifted = logits - logits.max(-1, keepdims=True)
+    log_softmax = shifted - np.log(np.exp(shifted).sum(-1, keepdims=True))
     cross_entropy = -np.take_along_axis(log_softmax, np.broadcast_to(labels[:, None, None], (*logits.shape[:2], 1)), -1)
     rms = lambda x: float(np.sqrt(np.mean(np.square(x))))  # noqa: E731
     return {"state_rms": rms(states), "state_rms_first": rms(states[:, 0]), "state_rms_last": rms(states[:, -1]),

@@ -70,9 +70,8 @@ def extract(run_dir: Path) -> tuple[str, np.ndarray, dict[str, np.ndarray]]:
     wanted = {THEIR_STEPS} | {tag for pair in TAGS.values() for tag in pair if tag is not None}
     scalars = read_scalars(files, wanted)
     side = "theirs" if scalars[THEIR_STEPS] else "ours"
-    columns = {name: scalars[pair[0] if side == "theirs" else pair[1]] for name, pair in TAGS.items()
-               if (pair[0] if side == "theirs" else pair[1]) is not None}
-    columns = {name: values for name, values in columns.items() if values}
+    tags = {name: pair[0 if side == "theirs" else 1] for name, pair in TAGS.items()}
+    columns = {name: scalars[tag] for name, tag in tags.items() if tag is not None and scalars[tag]}
     if not columns or (side == "theirs" and "train_accuracy_final" not in columns):
         raise ValueError(f"{run_dir}: none of {sorted(wanted)} was logged (or no training accuracy, for the "
                          "authors' run); did the run reach its first training episodes and updates?")

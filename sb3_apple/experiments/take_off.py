@@ -73,12 +73,19 @@ def window_means(curve: dict[str, np.ndarray], column: str, ends: np.ndarray, wi
     return np.array(values)
 
 
+def seed_curves(folder: Path, meta: dict, our_file: str) -> tuple[dict[str, dict], dict[str, dict]]:
+    """``{seed: columns}`` of our seeds' ``our_file`` and of the authors' seed CSVs in a results folder."""
+    env_dir, method = folder / meta["env"], meta["theirs"]
+    ours = {path.parent.name: read_columns(path) for path in sorted((env_dir / "runs" / method).glob(f"seed_*/{our_file}"))}
+    theirs = {path.stem: read_columns(path) for path in sorted((env_dir / "theirs" / method).glob("seed_*.csv"))}
+    return ours, theirs
+
+
 def load_sides(folder: Path, width: int = WINDOW) -> tuple[dict, np.ndarray, Side, Side]:
     """The folder's ``results.json``, the windows' ends (to the longest run's last step) and both sides' windows."""
     meta = json.loads((folder / "results.json").read_text())
     env_dir, method = folder / meta["env"], meta["theirs"]
-    ours = {path.parent.name: read_columns(path) for path in sorted((env_dir / "runs" / method).glob("seed_*/curve.csv"))}
-    theirs = {path.stem: read_columns(path) for path in sorted((env_dir / "theirs" / method).glob("seed_*.csv"))}
+    ours, theirs = seed_curves(folder, meta, "curve.csv")
     if not ours or not theirs:
         raise FileNotFoundError(f"{folder}: needs our curves under {env_dir / 'runs' / method}/seed_*/curve.csv and "
                                 f"theirs under {env_dir / 'theirs' / method}/seed_*.csv (take_off.py extract).")
@@ -92,12 +99,9 @@ def load_sides(folder: Path, width: int = WINDOW) -> tuple[dict, np.ndarray, Sid
                  np.array([c["step"][-1] for c in theirs.values()])))
 
 
-def load_signals(folder: Path, ends: np.ndarray, width: int = WINDOW) -> dict[str, tuple[Side, Side]]:
+def load_signals(folder: Path, meta: dict, ends: np.ndarray, width: int = WINDOW) -> dict[str, tuple[Side, Side]]:
     """Per signal that both sides logged, our seeds' and the authors' windows (see the module's docstring)."""
-    meta = json.loads((folder / "results.json").read_text())
-    env_dir, method = folder / meta["env"], meta["theirs"]
-    ours = {path.parent.name: read_columns(path) for path in sorted((env_dir / "runs" / method).glob("seed_*/signals.csv"))}
-    theirs = {path.stem: read_columns(path) for path in sorted((env_dir / "theirs" / method).glob("seed_*.csv"))}
+    ours, theirs = seed_curves(folder, meta, "signals.csv")
     signals = {}
     for name in SIGNALS:
         our_seeds = {seed: curve for seed, curve in ours.items() if name in curve}
@@ -212,7 +216,7 @@ def report(folder: Path, paper: PaperCurves, width: int = WINDOW, threshold: flo
         lines.append(f"| {side.name} | " + " | ".join(f"{seed.removeprefix('seed_')}: {kilo(step)}"
                                                         for seed, step in zip(side.seeds, steps, strict=True)) + " |")
     lines += ["", "Verdict: " + counted_verdict(meta, ends, ours, theirs, threshold, width)]
-    signals = load_signals(folder, ends, width)
+    signals = load_signals(folder, meta, ends, width)
     if signals:
         lines += ["", "The two updates' signals, the mean of the values logged in each window, mean +- std (seeds):", "",
                   "| env steps | " + " | ".join(f"{SIGNALS[name]}, {side}" for name in signals
