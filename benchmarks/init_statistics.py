@@ -10,6 +10,16 @@ random-action CircleSquare-v0 episodes, over initialisation seeds.
     APPLE_REF_SRC=~/ref/apple_src python benchmarks/init_statistics.py theirs /tmp/episodes.npz -- \\
         +experiments/dense/sac=sac wandb=false env_id=CircleSquare-v0 use_eval_env=false hydra.run.dir=/tmp/init_run
 
+The same weights on both sides (their forward pass beside ours, value for value):
+
+    # their agent's initial weights and its outputs on the episodes; without attention dropout, which their blocks
+    # apply even in evaluation mode (the flag is not passed on to the attention), so the outputs are deterministic
+    APPLE_REF_SRC=~/ref/apple_src python benchmarks/init_statistics.py theirs-weights /tmp/episodes.npz \\
+        --out /tmp/their_weights.npz -- +experiments/dense/sac=sac wandb=false env_id=CircleSquare-v0 \\
+        use_eval_env=false hydra.run.dir=/tmp/init_run algorithm.agent.transformer.attention_dropout_rate=0.0
+    # those weights in our AppleSAC policy: the largest difference of every output
+    python benchmarks/init_statistics.py same-weights /tmp/episodes.npz --weights /tmp/their_weights.npz
+
 Each initialisation prints one JSON line: the backbone states' RMS (all steps, the first, the last), the prediction
 logits' RMS and their cross-entropy with the label (bits), the one-sample entropy ``-log pi`` of the actor's actions
 (summed over action dimensions, as both codes do), and the mean and std of both critics' Q on the stored actions;
@@ -97,11 +107,11 @@ def ours(path: Path, seeds: int) -> None:
     report(rows)
 
 
-def theirs(path: Path, seeds: int, overrides: list[str]) -> None:
-    """Builds the authors' agent through their main.py and measures it instead of training (their code unchanged)."""
+def _with_their_agent(path: Path, overrides: list[str], use) -> None:
+    """Builds the authors' agent through their main.py and calls ``use(agent, observations, previous, starts,
+    step_no, actions)`` with the episodes in their input format instead of training (their code unchanged)."""
     source = os.path.join(os.environ["APPLE_REF_SRC"], "python")
     sys.path.insert(0, source)
-    import jax
     import jax.numpy as jnp
     from algorithm import sac  # the authors' module
 
@@ -114,38 +124,174 @@ def theirs(path: Path, seeds: int, overrides: list[str]) -> None:
     step_no = jnp.broadcast_to(jnp.arange(steps), (batch, steps))
     make_agent = sac.SAC._mk_agent
 
-    def measure(self, vector_env):
-        agent = make_agent(self, vector_env)
-        rows = []
-        for seed in range(seeds):
-            sample = {key: value[:4, :1] for key, value in observations.items()}
-            variables = agent.init(jax.random.PRNGKey(seed), sample, previous[:4, :1], jnp.ones((4, 1), bool),
-                                   evaluation_mode=True)
-            output, _ = agent.apply(variables, observations, previous, starts, step_no=step_no, evaluation_mode=True,
-                                    rngs=jax.random.PRNGKey(7))
-            _, log_prob = output.action_distr.sample_and_log_prob(seed=jax.random.PRNGKey(100 + seed))
-            q_values = agent.apply(variables, output.critic[:, :-1], jnp.asarray(data["actions"]),
-                                   method=agent.estimate_value, evaluation_mode=True, rngs=jax.random.PRNGKey(8))
-            rows.append(statistics(np.asarray(output.critic), np.asarray(output.prediction), data["labels"],
-                                   np.asarray(log_prob).sum(-1), np.asarray(q_values)))
-        report(rows)
+    def build_and_use(self, vector_env):
+        use(make_agent(self, vector_env), observations, previous, starts, step_no, jnp.asarray(data["actions"]))
         os._exit(0)  # their main would go on to train
 
-    sac.SAC._mk_agent = measure
+    sac.SAC._mk_agent = build_and_use
     import runpy
 
     sys.argv = [os.path.join(source, "main.py"), *overrides]
     runpy.run_path(sys.argv[0], run_name="__main__")
 
 
+def _their_outputs(agent, variables, observations, previous, starts, step_no, actions, seed: int) -> dict:
+    """The agent's evaluation-mode outputs: states, prediction logits, the actor's loc and scale, its one-sample
+    log-probability (summed over action dimensions) and both critics' Q on the stored actions."""
+    import jax
+
+    output, _ = agent.apply(variables, observations, previous, starts, step_no=step_no, evaluation_mode=True,
+                            rngs=jax.random.PRNGKey(7))
+    _, log_prob = output.action_distr.sample_and_log_prob(seed=jax.random.PRNGKey(100 + seed))
+    q_values = agent.apply(variables, output.critic[:, :-1], actions, method=agent.estimate_value,
+                           evaluation_mode=True, rngs=jax.random.PRNGKey(8))
+    (distribution,) = jax.tree.leaves(output.action_distr.orig_tree, is_leaf=lambda leaf: hasattr(leaf, "loc"))
+    return {"states": np.asarray(output.critic), "prediction": np.asarray(output.prediction),
+            "loc": np.asarray(distribution.loc), "scale": np.asarray(distribution.scale),
+            "log_prob": np.asarray(log_prob).sum(-1), "q": np.asarray(q_values)}
+
+
+def _init(agent, observations, previous, seed: int):
+    import jax
+    import jax.numpy as jnp
+
+    sample = {key: value[:4, :1] for key, value in observations.items()}
+    return agent.init(jax.random.PRNGKey(seed), sample, previous[:4, :1], jnp.ones((4, 1), bool), evaluation_mode=True)
+
+
+def theirs(path: Path, seeds: int, overrides: list[str]) -> None:
+    labels = np.load(path)["labels"]
+
+    def measure(agent, observations, previous, starts, step_no, actions):
+        rows = []
+        for seed in range(seeds):
+            variables = _init(agent, observations, previous, seed)
+            out = _their_outputs(agent, variables, observations, previous, starts, step_no, actions, seed)
+            rows.append(statistics(out["states"], out["prediction"], labels, out["log_prob"], out["q"]))
+        report(rows)
+
+    _with_their_agent(path, overrides, measure)
+
+
+def their_weights(path: Path, out: Path, overrides: list[str]) -> None:
+    """Writes the authors' initial weights (seed 0; ``param/<path>`` keys) and their outputs on the episodes."""
+
+    def flatten(tree, prefix: str = "param") -> dict[str, np.ndarray]:
+        flat: dict[str, np.ndarray] = {}
+        for key, value in tree.items():
+            path = f"{prefix}/{key}"
+            flat.update(flatten(value, path) if hasattr(value, "items") else {path: np.asarray(value)})
+        return flat
+
+    def dump(agent, observations, previous, starts, step_no, actions):
+        variables = _init(agent, observations, previous, 0)
+        outputs = _their_outputs(agent, variables, observations, previous, starts, step_no, actions, 0)
+        np.savez(out, **flatten(variables["params"]), **outputs)
+        print(f"wrote {out}: their initial weights and outputs")
+
+    _with_their_agent(path, overrides, dump)
+
+
+def load_their_weights(policy, weights) -> None:
+    """Copies the authors' SAC agent weights (``param/<path>`` arrays, as ``theirs-weights`` writes them) into our
+    AppleSAC policy. Flax kernels are ``(in, out)`` (attention: ``(in, heads, head_dim)`` and ``(heads, head_dim,
+    out)``), torch's ``(out, in)``; our fused ``qkv`` is their query, key and value, in that order, head-major."""
+    import torch
+
+    encoder = "param/sequence_encoders_actor/sequence_encoder/"
+
+    def get(key: str) -> torch.Tensor:
+        if key not in weights:
+            raise ValueError(f"the authors' weights lack {key!r}: write them with 'theirs-weights' from their SAC agent")
+        return torch.as_tensor(np.asarray(weights[key]))
+
+    def dense(prefix: str, target: str, index: int | None = None) -> dict[str, torch.Tensor]:
+        kernel, bias = get(prefix + "kernel"), get(prefix + "bias")
+        if index is not None:
+            kernel, bias = kernel[index], bias[index]
+        return {target + "weight": kernel.reshape(-1, kernel.shape[-1]).T, target + "bias": bias.reshape(-1)}
+
+    def norm(prefix: str, target: str) -> dict[str, torch.Tensor]:
+        return {target + "weight": get(prefix + "LayerNorm_0/LayerNorm_0/scale"),
+                target + "bias": get(prefix + "LayerNorm_0/LayerNorm_0/bias")}
+
+    state = dense(encoder + "input_encoder/", "backbone.temporal.input_projection.")
+    for block in range(len(policy.backbone.temporal.blocks)):
+        attention = f"{encoder}transformer_encoder/layers_{2 * block}/"
+        mlp = f"{encoder}transformer_encoder/layers_{2 * block + 1}/"
+        heads = attention + "MultiHeadDotProductAttention_0/"
+        ours = f"backbone.temporal.blocks.{block}."
+        state.update(norm(attention, ours + "attention_norm."))
+        state[ours + "qkv.weight"] = torch.cat([get(f"{heads}{name}/kernel").flatten(1).T
+                                                for name in ("query", "key", "value")])
+        state[ours + "qkv.bias"] = torch.cat([get(f"{heads}{name}/bias").flatten() for name in ("query", "key", "value")])
+        state[ours + "attention_output.weight"] = get(heads + "out/kernel").flatten(0, 1).T
+        state[ours + "attention_output.bias"] = get(heads + "out/bias")
+        state.update(norm(mlp, ours + "mlp_norm."))
+        state.update(dense(mlp + "hidden1/", ours + "mlp.0."))
+        state.update(dense(mlp + "hidden2/", ours + "mlp.3."))
+    # Their actor head: one DenseGeneral for the mean, one for the log-std; ours one layer, mean first.
+    mean, log_std = (dense(f"param/actor_head/inner/DenseGeneral_{i}/", "") for i in (0, 1))
+    state["actor_head.weight"] = torch.cat([mean["weight"], log_std["weight"]])
+    state["actor_head.bias"] = torch.cat([mean["bias"], log_std["bias"]])
+    state.update(dense("param/predictor_head/inner/", "prediction_head."))
+    for critic in range(len(policy.critics)):
+        ours = f"critics.{critic}."
+        state.update(dense("param/q_function/backbone/intermediate_layer_0/", ours + "hidden1.", critic))
+        state.update(dense("param/q_function/backbone/intermediate_layer_1/", ours + "hidden2.", critic))
+        state.update(dense("param/q_function/VmapQFunctionCriticHead_0/DenseGeneral_0/", ours + "output.", critic))
+    missing, unexpected = policy.load_state_dict(state, strict=False)
+    missing = [name for name in missing if "_target" not in name]
+    if missing or unexpected:
+        raise ValueError(f"the authors' weights do not cover our policy: missing {missing}, unexpected {unexpected}")
+
+
+def same_weights(path: Path, weights_path: Path) -> dict[str, float]:
+    """Our policy with the authors' weights on the same episodes (glimpses quantized as their buffer stores them):
+    the largest absolute difference of each output, beside the RMS of theirs."""
+    import torch
+
+    from sb3_apple import AppleSAC
+    from sb3_apple.common.policies import bound_log_std
+
+    torch.set_num_threads(1)
+    data, weights = np.load(path), np.load(weights_path)
+    policy = AppleSAC("CircleSquare-v0", seed=0).policy
+    load_their_weights(policy, weights)
+    policy.set_training_mode(False)
+    observations = {key: torch.as_tensor(data[key], dtype=torch.float32) for key in KEYS}
+    observations["glimpse"] = torch.as_tensor(np.round(data["glimpse"] * 255) / 255, dtype=torch.float32)
+    with torch.no_grad():
+        states = policy.backbone(observations)
+        mean, log_std = policy.actor_head(states).chunk(2, dim=-1)
+        ours = {"states": states, "prediction": policy.prediction_head(states), "loc": mean,
+                "scale": bound_log_std(log_std, policy.log_std_bound).exp(),
+                "q": policy.q_values(flat_steps(states[:, :-1]), flat_steps(torch.as_tensor(data["actions"])))
+                .reshape(len(policy.critics), *data["actions"].shape[:2])}
+    differences = {}
+    for name, value in ours.items():
+        theirs_value = weights[name]
+        differences[name] = float(np.abs(value.numpy() - theirs_value).max())
+        print(json.dumps({"output": name, "max_abs_difference": differences[name],
+                          "rms_theirs": float(np.sqrt(np.mean(np.square(theirs_value))))}))
+    return differences
+
+
+def flat_steps(x):
+    return x.reshape(-1, x.shape[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("mode", choices=["episodes", "ours", "theirs"])
+    parser.add_argument("mode", choices=["episodes", "ours", "theirs", "theirs-weights", "same-weights"])
     parser.add_argument("path", type=Path, nargs="?", help="the episodes file (ours, theirs)")
-    parser.add_argument("--out", type=Path, help="where episodes writes the episodes file")
+    parser.add_argument("--out", type=Path, help="where episodes (theirs-weights) writes the episodes (weights) file")
+    parser.add_argument("--weights", type=Path, help="same-weights: the file theirs-weights wrote")
     parser.add_argument("--seeds", type=int, default=20, help="initialisation seeds 0..N-1")
-    parser.add_argument("overrides", nargs="*", help="theirs: the authors' hydra overrides (after --)")
-    args = parser.parse_args()
+    # theirs, theirs-weights: the authors' hydra overrides follow "--" (split off here: they start with "+")
+    argv = sys.argv[1:]
+    split = argv.index("--") if "--" in argv else len(argv)
+    args, overrides = parser.parse_args(argv[:split]), argv[split + 1 :]
     if args.mode == "episodes":
         if args.out is None:
             parser.error("episodes needs --out FILE.npz")
@@ -154,10 +300,18 @@ def main() -> None:
         parser.error(f"{args.mode} needs the episodes file that 'episodes --out' wrote, got {args.path}")
     elif args.mode == "ours":
         ours(args.path, args.seeds)
+    elif args.mode == "same-weights":
+        if args.weights is None or not args.weights.is_file():
+            parser.error(f"same-weights needs --weights, the file that theirs-weights wrote, got {args.weights}")
+        same_weights(args.path, args.weights)
+    elif "APPLE_REF_SRC" not in os.environ:
+        parser.error(f"{args.mode} needs APPLE_REF_SRC, the authors' checkout (shared/reference/jax_bench/README.md)")
+    elif args.mode == "theirs":
+        theirs(args.path, args.seeds, overrides)
+    elif args.out is None:
+        parser.error("theirs-weights needs --out FILE.npz")
     else:
-        if "APPLE_REF_SRC" not in os.environ:
-            parser.error("theirs needs APPLE_REF_SRC, the authors' checkout (shared/reference/jax_bench/README.md)")
-        theirs(args.path, args.seeds, args.overrides)
+        their_weights(args.path, args.out, overrides)
 
 
 if __name__ == "__main__":

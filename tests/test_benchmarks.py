@@ -8,7 +8,14 @@ import torch
 from helpers import SMALL
 
 import apple_envs  # noqa: F401
-from benchmarks import information_check, init_statistics, predictor_probe, touch_rate, touch_statistics
+from benchmarks import (
+    information_check,
+    init_statistics,
+    predictor_probe,
+    random_control_updates,
+    touch_rate,
+    touch_statistics,
+)
 from sb3_apple import AppleSAC
 
 
@@ -223,3 +230,71 @@ def test_init_statistics_score_a_known_network_output_and_read_random_episodes(t
     init_statistics.ours(path, seeds=2)
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 3 and "+-" in json.loads(lines[-1])["state_rms"]  # one line per seed, then mean +- std
+
+
+def _in_flax_layout(policy) -> dict[str, np.ndarray]:
+    """Our policy's weights written the way the authors' Flax agent holds them: kernels (in, out), attention
+    projections (in, heads, head_dim) and (heads, head_dim, out), the two critics stacked, the actor's mean and
+    log-std as two layers."""
+    weights, heads = {}, policy.backbone.temporal.num_heads
+    state = {name: value.detach().numpy() for name, value in policy.state_dict().items()}
+    encoder = "param/sequence_encoders_actor/sequence_encoder/"
+    weights[encoder + "input_encoder/kernel"] = state["backbone.temporal.input_projection.weight"].T
+    weights[encoder + "input_encoder/bias"] = state["backbone.temporal.input_projection.bias"]
+    for block in range(len(policy.backbone.temporal.blocks)):
+        ours, width = f"backbone.temporal.blocks.{block}.", state["backbone.temporal.input_projection.bias"].shape[0]
+        attention = f"{encoder}transformer_encoder/layers_{2 * block}/"
+        mlp = f"{encoder}transformer_encoder/layers_{2 * block + 1}/"
+        for prefix, norm in ((attention, "attention_norm"), (mlp, "mlp_norm")):
+            weights[prefix + "LayerNorm_0/LayerNorm_0/scale"] = state[ours + norm + ".weight"]
+            weights[prefix + "LayerNorm_0/LayerNorm_0/bias"] = state[ours + norm + ".bias"]
+        for index, name in enumerate(("query", "key", "value")):
+            rows = slice(index * width, (index + 1) * width)
+            weights[f"{attention}MultiHeadDotProductAttention_0/{name}/kernel"] = (
+                state[ours + "qkv.weight"][rows].T.reshape(width, heads, width // heads))
+            weights[f"{attention}MultiHeadDotProductAttention_0/{name}/bias"] = (
+                state[ours + "qkv.bias"][rows].reshape(heads, width // heads))
+        weights[attention + "MultiHeadDotProductAttention_0/out/kernel"] = (
+            state[ours + "attention_output.weight"].T.reshape(heads, width // heads, width))
+        weights[attention + "MultiHeadDotProductAttention_0/out/bias"] = state[ours + "attention_output.bias"]
+        for layer, index in (("hidden1", 0), ("hidden2", 3)):
+            weights[f"{mlp}{layer}/kernel"] = state[f"{ours}mlp.{index}.weight"].T
+            weights[f"{mlp}{layer}/bias"] = state[f"{ours}mlp.{index}.bias"]
+    for index, rows in enumerate((slice(0, 2), slice(2, 4))):
+        weights[f"param/actor_head/inner/DenseGeneral_{index}/kernel"] = state["actor_head.weight"][rows].T
+        weights[f"param/actor_head/inner/DenseGeneral_{index}/bias"] = state["actor_head.bias"][rows]
+    weights["param/predictor_head/inner/kernel"] = state["prediction_head.weight"].T
+    weights["param/predictor_head/inner/bias"] = state["prediction_head.bias"]
+    for theirs, ours in (("backbone/intermediate_layer_0", "hidden1"), ("backbone/intermediate_layer_1", "hidden2"),
+                         ("VmapQFunctionCriticHead_0/DenseGeneral_0", "output")):
+        weights[f"param/q_function/{theirs}/kernel"] = np.stack([state[f"critics.{j}.{ours}.weight"].T for j in (0, 1)])
+        weights[f"param/q_function/{theirs}/bias"] = np.stack([state[f"critics.{j}.{ours}.bias"] for j in (0, 1)])
+    return weights
+
+
+def test_the_authors_weights_load_into_our_policy_by_flax_conventions():
+    """benchmarks/init_statistics.py load_their_weights: weights written in the Flax agent's layout load back into
+    every tensor of a differently initialised policy; a missing one is an error that names it."""
+    torch.set_num_threads(1)
+    source, target = AppleSAC("CircleSquare-v0", seed=0).policy, AppleSAC("CircleSquare-v0", seed=1).policy
+    weights = _in_flax_layout(source)
+    init_statistics.load_their_weights(target, weights)
+    for name, value in source.state_dict().items():
+        if "_target" not in name:
+            assert torch.equal(target.state_dict()[name], value), name
+    del weights["param/predictor_head/inner/bias"]
+    with pytest.raises(ValueError, match="param/predictor_head/inner/bias"):
+        init_statistics.load_their_weights(AppleSAC("CircleSquare-v0", seed=2).policy, weights)
+
+
+def test_random_control_updates_sets_both_sides_signals_beside_each_other(tmp_path, capsys):
+    """benchmarks/random_control_updates.py compare: each signal's mean +- std over seeds per window, both sides."""
+    for name, rows in (("ours_0", [(250, 40.0, 2.0), (750, 20.0, 1.5)]), ("ours_1", [(300, 60.0, 2.2)]),
+                       ("theirs_0", [(260, 80.0, 2.5), (760, 30.0, 2.0)])):
+        (tmp_path / f"{name}.csv").write_text("step,critic_loss,prediction_loss\n"
+                                              + "".join(f"{s},{c},{p}\n" for s, c, p in rows))
+    random_control_updates.compare([tmp_path / "ours_0.csv", tmp_path / "ours_1.csv"], [tmp_path / "theirs_0.csv"], 500)
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].startswith("| env steps | critic loss, ours | critic loss, theirs | prediction loss, ours")
+    assert lines[2] == "| 0.5K | 50 +- 10 (2) | 80 (1) | 2.1 +- 0.1 (2) | 2.5 (1) |"
+    assert lines[3].startswith("| 1K | 20 (1) | 30 (1) |")
