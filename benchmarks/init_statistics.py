@@ -277,13 +277,176 @@ def same_weights(path: Path, weights_path: Path) -> dict[str, float]:
     return differences
 
 
+def their_first_update(out: Path, overrides: list[str]) -> None:
+    """Runs the authors' SAC with every dropout off until its first critic step and writes what that step saw and
+    did: the initial weights, the batch, the critic target, the gradients and the weights after the step.
+
+    Their block and position dropouts are fixed at 0.1 in their code (Flax's ``nn.Dropout``, patched to the identity
+    here; the attention's own is ``attention_dropout_rate=0.0``); the captures are host callbacks in their compiled
+    step, the first of each kind being the first update's.
+    """
+    source = os.path.join(os.environ["APPLE_REF_SRC"], "python")
+    sys.path.insert(0, source)
+    import flax.linen
+    import jax
+    import trajectory_buffer  # the authors' modules
+    from algorithm import sac
+    from algorithm.modules.parameter_transformation import ParameterTransformation
+
+    flax.linen.Dropout.__call__ = lambda self, inputs, deterministic=None, rng=None: inputs
+    captured: dict[str, dict] = {}
+    batch_size = [0]
+
+    def flatten(tree, prefix: str = "param") -> dict[str, np.ndarray]:
+        flat: dict[str, np.ndarray] = {}
+        for key, value in tree.items():
+            path = f"{prefix}/{key}"
+            flat.update(flatten(value, path) if hasattr(value, "items") else {path: np.asarray(value)})
+        return flat
+
+    def keep(name: str, value: dict) -> None:
+        captured.setdefault(name, value)
+        if len(captured) == 5:
+            out.mkdir(parents=True, exist_ok=True)
+            for key, arrays in captured.items():
+                np.savez(out / f"{key}.npz", **arrays)
+            print(f"wrote {out}: {', '.join(captured)}")
+            os._exit(0)  # their main would go on to train
+
+    initial_state = sac.SAC._get_initial_algorithm_state
+
+    def capture_initial_state_and_critic_step(self, initial_agent_state):
+        batch_size[0] = self.config.batch_size
+        jax.debug.callback(lambda params: keep("weights", flatten(params)), initial_agent_state["params"])
+        state = initial_state(self, initial_agent_state)
+        optimizer = self._SAC__critic_optimizer
+
+        def update(gradients, optimizer_state, params):
+            new_params, new_state = optimizer.update(gradients, optimizer_state, params)
+            jax.debug.callback(lambda g, p: (keep("gradients", flatten(g)), keep("weights_after", flatten(p))),
+                               gradients, new_params)
+            return new_params, new_state
+
+        self._SAC__critic_optimizer = ParameterTransformation(optimizer.init, update)
+        return state
+
+    sample_batch = trajectory_buffer.TrajectoryBuffer.sample_batch
+
+    def capture_batch(self, *args, **kwargs):
+        batch = sample_batch(self, *args, **kwargs)
+
+        def write(batch):
+            variables = batch.data.variables
+            keep("batch", {**{key: np.asarray(value) for key, value in variables.obs.items()},
+                           "action": np.asarray(variables.action), "terminated": np.asarray(variables.terminated),
+                           "base_reward": np.asarray(variables.next_metadata.base_reward),
+                           "label": np.asarray(variables.next_metadata.perception_target),
+                           "valid": np.asarray(batch.data_valid)})
+
+        jax.debug.callback(write, batch)
+        return batch
+
+    stop_gradient = jax.lax.stop_gradient
+
+    def capture_target(x):
+        # The critic's target is the one (batch, steps) array their critic loss stops the gradient of.
+        if getattr(x, "ndim", 0) == 2 and x.shape[0] == batch_size[0]:
+            jax.debug.callback(lambda target: keep("target", {"target": np.asarray(target)}), x)
+        return stop_gradient(x)
+
+    sac.SAC._get_initial_algorithm_state = capture_initial_state_and_critic_step
+    trajectory_buffer.TrajectoryBuffer.sample_batch = capture_batch
+    jax.lax.stop_gradient = capture_target
+    import runpy
+
+    sys.argv = [os.path.join(source, "main.py"), *overrides, "algorithm.agent.transformer.attention_dropout_rate=0.0",
+                "algorithm.save_checkpoints=false"]
+    runpy.run_path(sys.argv[0], run_name="__main__")
+
+
+def same_first_update(folder: Path, draws: int = 20) -> dict[str, float]:
+    """Our critic step on what the authors' first one saw (``theirs-first-update``), both without dropout: the
+    recomputed reward and the target (ours over ``draws`` draws of the next actions, theirs one draw), our critic
+    loss's gradients with their target beside theirs, and one step of our critic optimizer from their gradients
+    beside their weights after the step. Prints and returns the largest relative differences."""
+    import torch
+
+    from sb3_apple import AppleSAC
+    from sb3_apple.common.buffers import EpisodeBatch
+
+    torch.set_num_threads(1)
+    weights, batch_file, gradients, after = (dict(np.load(folder / f"{name}.npz"))
+                                             for name in ("weights", "batch", "gradients", "weights_after"))
+    their_target = torch.as_tensor(np.load(folder / "target.npz")["target"])
+
+    def policy_with(arrays: dict[str, np.ndarray]):
+        # Their critic step leaves the heads alone: their arrays hold none, ours keep the initial weights.
+        policy = AppleSAC("CircleSquare-v0", seed=0).policy
+        load_their_weights(policy, {**weights, **{"param" + key[len("grad"):] if key.startswith("grad") else key: value
+                                                  for key, value in arrays.items()}})
+        return policy
+
+    model = AppleSAC("CircleSquare-v0", seed=0, schedule_horizon=250_000)
+    policy = model.policy
+    load_their_weights(policy, weights)
+    policy.backbone_target.load_state_dict(policy.backbone.state_dict())
+    policy.critics_target.load_state_dict(policy.critics.state_dict())
+    policy.set_training_mode(False)
+    observations = {"glimpse": torch.as_tensor(batch_file["glimpse"] / 255.0, dtype=torch.float32),
+                    "glimpse_pos": torch.as_tensor(batch_file["glimpse_pos"]),
+                    "time_step": torch.as_tensor(batch_file["time_step"])}
+    steps = batch_file["action"].shape[1] - 1
+    batch = EpisodeBatch(observations, torch.as_tensor(batch_file["action"][:, :-1]),
+                         torch.as_tensor(batch_file["base_reward"][:, :-1]),
+                         torch.as_tensor(batch_file["label"][:, :-1]).long(), torch.ones(len(their_target), steps),
+                         torch.as_tensor(batch_file["terminated"][:, 1:]), torch.as_tensor(batch_file["valid"][:, 1:]))
+    with torch.no_grad():
+        states = policy.backbone(observations)
+        rewards = model.loss_augmented_rewards(model._predictions(states[:, :-1], batch.actions), batch)
+        target_states = flat_steps(policy.backbone_target(observations)[:, 1:])
+        targets = []
+        for draw in range(draws):
+            torch.manual_seed(draw)
+            next_actions, next_log_prob = policy.sample_action(states[:, 1:])
+            next_q = policy.q_values(target_states, flat_steps(next_actions), target=True).min(0).values
+            targets.append(rewards + model.gamma * (1 - batch.terminated.float())
+                           * (next_q.reshape(rewards.shape) - next_log_prob))
+    targets_ours = torch.stack(targets)
+    last = (rewards[:, -1] - their_target[:, -1]).abs().max().item()  # the last step does not bootstrap
+    print(json.dumps({"reward_last_step_max_abs_difference": last,
+                      "target_mean_ours": targets_ours.mean().item(),
+                      "target_mean_ours_std_over_draws": targets_ours.mean((1, 2)).std().item(),
+                      "target_mean_theirs": their_target.mean().item()}))
+
+    q_values = policy.q_values(flat_steps(policy.backbone(observations)[:, :-1]), flat_steps(batch.actions))
+    sum(((q - their_target.reshape(-1)) ** 2).mean() for q in q_values).backward()
+    their_gradients, their_after = dict(policy_with(gradients).named_parameters()), dict(policy_with(after).named_parameters())
+    trained = [(name, p) for name, p in policy.named_parameters() if name.startswith(("backbone.", "critics."))]
+
+    def relative(ours: torch.Tensor, theirs: torch.Tensor) -> float:
+        return float((ours - theirs).norm() / theirs.norm().clamp_min(1e-20))
+
+    gradient_difference = max(relative(p.grad, their_gradients[name].detach()) for name, p in trained)
+    before = {name: p.detach().clone() for name, p in trained}
+    for name, p in trained:
+        p.grad = their_gradients[name].detach().clone()
+    policy.critic_optimizer.step()
+    step_difference = max(relative(p.detach() - before[name], their_after[name].detach() - before[name])
+                          for name, p in trained)
+    differences = {"gradients_max_relative_difference": gradient_difference,
+                   "optimizer_step_max_relative_difference": step_difference}
+    print(json.dumps(differences))
+    return differences
+
+
 def flat_steps(x):
     return x.reshape(-1, x.shape[-1])
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("mode", choices=["episodes", "ours", "theirs", "theirs-weights", "same-weights"])
+    parser.add_argument("mode", choices=["episodes", "ours", "theirs", "theirs-weights", "same-weights",
+                                         "theirs-first-update", "same-first-update"])
     parser.add_argument("path", type=Path, nargs="?", help="the episodes file (ours, theirs)")
     parser.add_argument("--out", type=Path, help="where episodes (theirs-weights) writes the episodes (weights) file")
     parser.add_argument("--weights", type=Path, help="same-weights: the file theirs-weights wrote")
@@ -292,7 +455,16 @@ def main() -> None:
     argv = sys.argv[1:]
     split = argv.index("--") if "--" in argv else len(argv)
     args, overrides = parser.parse_args(argv[:split]), argv[split + 1 :]
-    if args.mode == "episodes":
+    if args.mode in ("theirs-first-update", "same-first-update"):
+        if args.mode == "same-first-update":
+            if args.path is None or not (args.path / "target.npz").is_file():
+                parser.error(f"same-first-update needs the folder that theirs-first-update wrote, got {args.path}")
+            same_first_update(args.path)
+        elif "APPLE_REF_SRC" not in os.environ or args.out is None:
+            parser.error("theirs-first-update needs APPLE_REF_SRC, the authors' checkout, and --out FOLDER")
+        else:
+            their_first_update(args.out, overrides)
+    elif args.mode == "episodes":
         if args.out is None:
             parser.error("episodes needs --out FILE.npz")
         write_episodes(args.out)

@@ -36,14 +36,15 @@ from pathlib import Path
 NEVER = 2**31 - 1
 
 
-def ours(seed: int, steps: int, out: Path, predictor_only: bool, frozen_critic: bool) -> None:
+def ours(seed: int, steps: int, out: Path, predictor_only: bool, frozen_critic: bool, no_dropout: bool) -> None:
     import torch
 
     from sb3_apple import AppleRandomActionsSAC, AppleSAC
 
     torch.set_num_threads(1)
     algorithm = AppleRandomActionsSAC if predictor_only else AppleSAC
-    model = algorithm("CircleSquare-v0", seed=seed, schedule_horizon=250_000, tensorboard_log=str(out))
+    model = algorithm("CircleSquare-v0", seed=seed, schedule_horizon=250_000, tensorboard_log=str(out),
+                      transformer_kwargs={"dropout": 0.0} if no_dropout else None)
     model.trains_critic = not (predictor_only or frozen_critic)
     sample_action = model._sample_action
     # SB3 draws the warm-up's uniform actions while num_timesteps < learning_starts: it never ends here.
@@ -53,7 +54,9 @@ def ours(seed: int, steps: int, out: Path, predictor_only: bool, frozen_critic: 
     model.learn(steps, log_interval=1, tb_log_name=f"sac_seed{seed}")
 
 
-def theirs(seed: int, steps: int, out: Path, predictor_only: bool, frozen_critic: bool, overrides: list[str]) -> None:
+def theirs(
+    seed: int, steps: int, out: Path, predictor_only: bool, frozen_critic: bool, no_dropout: bool, overrides: list[str]
+) -> None:
     """Their main.py, unchanged, with ``learning_starts`` read as never while the env step picks its action (the
     comparison is traced once, so the patch decides the compiled step)."""
     source = os.path.join(os.environ["APPLE_REF_SRC"], "python")
@@ -78,6 +81,11 @@ def theirs(seed: int, steps: int, out: Path, predictor_only: bool, frozen_critic
         finally:
             picking_action[0] = False
 
+    if no_dropout:  # their block and position dropouts are fixed at 0.1 in their code; the attention's is a setting
+        import flax.linen
+
+        flax.linen.Dropout.__call__ = lambda self, inputs, deterministic=None, rng=None: inputs
+        overrides = [*overrides, "algorithm.agent.transformer.attention_dropout_rate=0.0"]
     algorithm_class.learning_starts = property(patched_learning_starts)
     algorithm_class._step_env = patched_step_env
     import runpy
@@ -135,6 +143,7 @@ def main() -> None:
     parser.add_argument("--frozen-critic", action="store_true",
                         help="no critic update: the actor (on the untrained critics), the temperature and the "
                              "predictor train (theirs disable_critic_update)")
+    parser.add_argument("--no-dropout", action="store_true", help="every dropout of the backbone off")
     parser.add_argument("--out", type=Path, required=True, help="folder for the run's TensorBoard files")
     # theirs: the authors' hydra overrides follow "--" (split off here: they may start with "+")
     argv = sys.argv[1:]
@@ -143,11 +152,11 @@ def main() -> None:
     if args.side == "ours":
         if overrides:
             parser.error(f"ours takes no hydra overrides, got {overrides}")
-        ours(args.seed, args.steps, args.out, args.predictor_only, args.frozen_critic)
+        ours(args.seed, args.steps, args.out, args.predictor_only, args.frozen_critic, args.no_dropout)
     elif "APPLE_REF_SRC" not in os.environ:
         parser.error("theirs needs APPLE_REF_SRC, the authors' checkout (shared/reference/jax_bench/README.md)")
     else:
-        theirs(args.seed, args.steps, args.out, args.predictor_only, args.frozen_critic, overrides)
+        theirs(args.seed, args.steps, args.out, args.predictor_only, args.frozen_critic, args.no_dropout, overrides)
 
 
 if __name__ == "__main__":

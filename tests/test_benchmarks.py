@@ -237,7 +237,7 @@ def _in_flax_layout(policy) -> dict[str, np.ndarray]:
     projections (in, heads, head_dim) and (heads, head_dim, out), the two critics stacked, the actor's mean and
     log-std as two layers."""
     weights, heads = {}, policy.backbone.temporal.num_heads
-    state = {name: value.detach().numpy() for name, value in policy.state_dict().items()}
+    state = {name: value.detach().numpy().copy() for name, value in policy.state_dict().items()}  # not views
     encoder = "param/sequence_encoders_actor/sequence_encoder/"
     weights[encoder + "input_encoder/kernel"] = state["backbone.temporal.input_projection.weight"].T
     weights[encoder + "input_encoder/bias"] = state["backbone.temporal.input_projection.bias"]
@@ -298,3 +298,53 @@ def test_random_control_updates_sets_both_sides_signals_beside_each_other(tmp_pa
     assert lines[0].startswith("| env steps | critic loss, ours | critic loss, theirs | prediction loss, ours")
     assert lines[2] == "| 0.5K | 50 +- 10 (2) | 80 (1) | 2.1 +- 0.1 (2) | 2.5 (1) |"
     assert lines[3].startswith("| 1K | 20 (1) | 30 (1) |")
+
+
+def test_the_first_update_beside_the_authors_reads_their_capture_and_finds_our_own_step_equal(tmp_path, capsys):
+    """benchmarks/init_statistics.py same-first-update on a capture made from our own policy and step: the reward of
+    the last step, the gradients and the optimizer step agree to float precision."""
+    torch.set_num_threads(1)
+    model = AppleSAC("CircleSquare-v0", seed=0, schedule_horizon=250_000)
+    policy = model.policy
+    policy.set_training_mode(False)
+    episodes = tmp_path / "episodes.npz"
+    init_statistics.write_episodes(episodes, episodes=4)
+    data = np.load(episodes)
+    labels = np.broadcast_to(data["labels"][:, None], data["time_step"].shape)
+    batch = {"glimpse": np.round(data["glimpse"] * 255).astype(np.uint8), "glimpse_pos": data["glimpse_pos"],
+             "time_step": data["time_step"], "action": np.concatenate([data["actions"], data["actions"][:, :1]], 1),
+             "terminated": np.eye(17, dtype=bool)[[16] * 4], "base_reward": np.zeros((4, 17), np.float32),
+             "label": labels.astype(np.int32), "valid": np.ones((4, 17), bool)}
+    observations = {"glimpse": torch.as_tensor(batch["glimpse"] / 255.0, dtype=torch.float32),
+                    "glimpse_pos": torch.as_tensor(data["glimpse_pos"]), "time_step": torch.as_tensor(data["time_step"])}
+    with torch.no_grad():  # the last step's target is its reward: minus the prediction's loss in bits
+        logits = policy.prediction_head(policy.backbone(observations)[:, -2])
+        last = -torch.nn.functional.cross_entropy(logits, torch.as_tensor(data["labels"]).long(), reduction="none") / np.log(2)
+    target = np.full((4, 16), -5.0, np.float32)
+    target[:, -1] = last.numpy()
+    weights = _in_flax_layout(policy)
+    states = policy.backbone(observations)
+    q = policy.q_values(states[:, :-1].reshape(-1, states.shape[-1]), torch.as_tensor(data["actions"]).reshape(-1, 2))
+    sum(((qj - torch.as_tensor(target).reshape(-1)) ** 2).mean() for qj in q).backward()
+    gradients = {"grad" + key[len("param"):]: value for key, value in _in_flax_layout_of_grads(policy).items()}
+    policy.critic_optimizer.step()
+    after = _in_flax_layout(policy)
+    for name, arrays in (("weights", weights), ("batch", batch), ("target", {"target": target}),
+                         ("gradients", gradients), ("weights_after", after)):
+        np.savez(tmp_path / f"{name}.npz", **arrays)
+    capsys.readouterr()
+    differences = init_statistics.same_first_update(tmp_path, draws=2)
+    assert json.loads(capsys.readouterr().out.splitlines()[0])["reward_last_step_max_abs_difference"] < 1e-4
+    assert differences["gradients_max_relative_difference"] < 1e-5
+    assert differences["optimizer_step_max_relative_difference"] < 1e-5
+
+
+def _in_flax_layout_of_grads(policy) -> dict[str, np.ndarray]:
+    """The gradients of the backbone and the critics in the Flax layout (the heads' entries left out, as their critic
+    step's gradients have none)."""
+    holder = AppleSAC("CircleSquare-v0", seed=0).policy
+    with torch.no_grad():
+        for target, source in zip(holder.parameters(), policy.parameters(), strict=True):
+            target.copy_(source.grad if source.grad is not None else torch.zeros_like(source))
+    return {key: value for key, value in _in_flax_layout(holder).items()
+            if not key.startswith(("param/actor_head", "param/predictor_head"))}
