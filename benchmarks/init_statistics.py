@@ -173,20 +173,22 @@ def theirs(path: Path, seeds: int, overrides: list[str]) -> None:
     _with_their_agent(path, overrides, measure)
 
 
+def _flatten(tree, prefix: str = "param") -> dict[str, np.ndarray]:
+    """A Flax parameter tree as ``{"param/<module>/.../<name>": array}``."""
+    flat: dict[str, np.ndarray] = {}
+    for key, value in tree.items():
+        path = f"{prefix}/{key}"
+        flat.update(_flatten(value, path) if hasattr(value, "items") else {path: np.asarray(value)})
+    return flat
+
+
 def their_weights(path: Path, out: Path, overrides: list[str]) -> None:
     """Writes the authors' initial weights (seed 0; ``param/<path>`` keys) and their outputs on the episodes."""
-
-    def flatten(tree, prefix: str = "param") -> dict[str, np.ndarray]:
-        flat: dict[str, np.ndarray] = {}
-        for key, value in tree.items():
-            path = f"{prefix}/{key}"
-            flat.update(flatten(value, path) if hasattr(value, "items") else {path: np.asarray(value)})
-        return flat
 
     def dump(agent, observations, previous, starts, step_no, actions):
         variables = _init(agent, observations, previous, 0)
         outputs = _their_outputs(agent, variables, observations, previous, starts, step_no, actions, 0)
-        np.savez(out, **flatten(variables["params"]), **outputs)
+        np.savez(out, **_flatten(variables["params"]), **outputs)
         print(f"wrote {out}: their initial weights and outputs")
 
     _with_their_agent(path, overrides, dump)
@@ -297,13 +299,6 @@ def their_first_update(out: Path, overrides: list[str]) -> None:
     captured: dict[str, dict] = {}
     batch_size = [0]
 
-    def flatten(tree, prefix: str = "param") -> dict[str, np.ndarray]:
-        flat: dict[str, np.ndarray] = {}
-        for key, value in tree.items():
-            path = f"{prefix}/{key}"
-            flat.update(flatten(value, path) if hasattr(value, "items") else {path: np.asarray(value)})
-        return flat
-
     def keep(name: str, value: dict) -> None:
         captured.setdefault(name, value)
         if len(captured) == 5:
@@ -317,13 +312,13 @@ def their_first_update(out: Path, overrides: list[str]) -> None:
 
     def capture_initial_state_and_critic_step(self, initial_agent_state):
         batch_size[0] = self.config.batch_size
-        jax.debug.callback(lambda params: keep("weights", flatten(params)), initial_agent_state["params"])
+        jax.debug.callback(lambda params: keep("weights", _flatten(params)), initial_agent_state["params"])
         state = initial_state(self, initial_agent_state)
         optimizer = self._SAC__critic_optimizer
 
         def update(gradients, optimizer_state, params):
             new_params, new_state = optimizer.update(gradients, optimizer_state, params)
-            jax.debug.callback(lambda g, p: (keep("gradients", flatten(g)), keep("weights_after", flatten(p))),
+            jax.debug.callback(lambda g, p: (keep("gradients", _flatten(g)), keep("weights_after", _flatten(p))),
                                gradients, new_params)
             return new_params, new_state
 
