@@ -20,6 +20,14 @@ The same weights on both sides (their forward pass beside ours, value for value)
     # those weights in our AppleSAC policy: the largest difference of every output
     python benchmarks/init_statistics.py same-weights /tmp/episodes.npz --weights /tmp/their_weights.npz
 
+Their first critic step beside ours, on the same weights and batch, every dropout off (the reward, the target,
+the gradients, one AdamW step):
+
+    APPLE_REF_SRC=~/ref/apple_src python benchmarks/init_statistics.py theirs-first-update --out /tmp/first_update \\
+        -- +experiments/dense/sac=sac wandb=false env_id=CircleSquare-v0 use_eval_env=false \\
+        hydra.run.dir=/tmp/first_run algorithm.learning_starts=600 algorithm.env_steps=2000 seed=0
+    python benchmarks/init_statistics.py same-first-update /tmp/first_update
+
 Each initialisation prints one JSON line: the backbone states' RMS (all steps, the first, the last), the prediction
 logits' RMS and their cross-entropy with the label (bits), the one-sample entropy ``-log pi`` of the actor's actions
 (summed over action dimensions, as both codes do), and the mean and std of both critics' Q on the stored actions;
