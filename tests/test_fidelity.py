@@ -388,6 +388,46 @@ def test_attention_dropout_mask_is_shared_over_batch_and_heads(shared):
     assert all(block.shared_attention_dropout for block in model.policy.backbone.temporal.blocks)
 
 
+def test_eval_attention_dropout_keeps_only_the_attention_weights_dropout_in_evaluation_mode():
+    """The authors' attention ignores evaluation mode (docs/fidelity.md, "What is not matched"): with
+    ``eval_attention_dropout`` an evaluation-mode block equals a training-mode one whose residual and MLP dropouts are
+    gone, under the same random draws."""
+    from sb3_apple.common.torch_layers import PreLNBlock
+
+    torch.manual_seed(0)
+    block = PreLNBlock(16, 4, 32, dropout=0.5, causal=True, eval_attention_dropout=True).eval()
+    reference = copy.deepcopy(block).train()
+    reference.output_dropout = reference.mlp[2] = reference.mlp[4] = torch.nn.Identity()
+    x = torch.randn(3, 7, 16)
+    with torch.no_grad():
+        torch.manual_seed(1)
+        states = block(x)
+        torch.manual_seed(1)
+        torch.testing.assert_close(states, reference(x))
+        assert not torch.allclose(block(x), states)  # new masks at every pass
+        block.eval_attention_dropout = False
+        assert torch.equal(block(x), block(x))
+
+
+@pytest.mark.parametrize("eval_attention_dropout", [False, True])
+def test_eval_attention_dropout_acts_with_new_masks_over_the_whole_episode(eval_attention_dropout):
+    model = AppleSAC("apple_envs/CircleSquare-v0", n_envs=1, seed=0,
+                     transformer_kwargs={"eval_attention_dropout": eval_attention_dropout})
+    assert model.policy.backbone.draws_eval_dropout == eval_attention_dropout
+    observation_space = model.observation_space
+    observation_space.seed(0)
+    state = None
+    for _ in range(6):  # the cache path refuses a backbone that draws dropout: acting recomputes the episode
+        observation = observation_space.sample()
+        _, state = model.predict(observation, state, deterministic=True)
+    first, second = (model.predict(observation, state, deterministic=True)[0]["action"] for _ in range(2))
+    assert np.array_equal(first, second) != eval_attention_dropout
+    if eval_attention_dropout:
+        with pytest.raises(RuntimeError, match="eval_attention_dropout"):
+            first_steps = {key: value[:, 0] for key, value in state.history.as_tensors(model.device).items()}
+            model.policy.backbone.step(first_steps, [], torch.zeros(1, dtype=torch.long))
+
+
 @pytest.mark.parametrize("form", ["alpha", "log_alpha"])
 def test_row20_temperature_loss_is_linear_in_alpha(form):
     """The authors' loss exp(log a) (H - H_target) has the gradient a (H - H_target) in log a; SB3's, H - H_target."""

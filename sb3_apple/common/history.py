@@ -72,10 +72,11 @@ class EpisodeHistory:
 
         :param backbone: A :class:`~sb3_apple.common.torch_layers.Backbone`.
         :param incremental: One backbone step per call on the cache (O(1) per env step); False recomputes the whole
-            history (O(t)), the reference that the incremental path is tested against.
+            history (O(t)), the reference that the incremental path is tested against. A backbone that draws
+            dropout in evaluation mode (``Backbone.draws_eval_dropout``) is always recomputed.
         """
         rows = np.arange(len(steps))
-        if not incremental:
+        if not incremental or backbone.draws_eval_dropout:
             return backbone(self.as_tensors(device))[torch.as_tensor(rows), torch.as_tensor(steps)]
         if self.cache is None:
             if np.any(steps > 0):

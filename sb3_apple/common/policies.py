@@ -211,7 +211,8 @@ class ApplePolicy(BasePolicy):
         return torch.stack([critic(states, actions) for critic in critics])
 
     def evaluation_states(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
-        """The backbone's states from a pass in evaluation mode (no dropout), without gradients."""
+        """The backbone's states from a pass in evaluation mode (no dropout, unless ``eval_attention_dropout``), without
+        gradients."""
         training = self.backbone.training
         self.backbone.train(False)
         try:

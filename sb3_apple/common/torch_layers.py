@@ -97,6 +97,7 @@ class ViTEncoder(nn.Module):
     :param dropout: Dropout in the blocks.
     :param scale_uint8: Divide the input by 255 (the images are stored and fed as uint8).
     :param shared_attention_dropout: See :class:`PreLNBlock`.
+    :param eval_attention_dropout: See :class:`PreLNBlock`.
     """
 
     def __init__(
@@ -109,6 +110,7 @@ class ViTEncoder(nn.Module):
         dropout: float = 0.1,
         scale_uint8: bool = True,
         shared_attention_dropout: bool = True,
+        eval_attention_dropout: bool = False,
     ):
         super().__init__()
         height, width_px, channels = image_shape
@@ -119,7 +121,7 @@ class ViTEncoder(nn.Module):
         self.position_embedding = nn.Parameter(torch.randn(1, num_patches + 1, width) * 0.02)
         self.blocks = nn.Sequential(
             *(
-                PreLNBlock(width, num_heads, width, dropout, False, shared_attention_dropout)
+                PreLNBlock(width, num_heads, width, dropout, False, shared_attention_dropout, eval_attention_dropout)
                 for _ in range(num_layers)
             )
         )
@@ -192,6 +194,10 @@ class PreLNBlock(nn.Module):
     :param causal: Whether a token attends to earlier tokens only.
     :param shared_attention_dropout: One attention-dropout mask for all batch entries and heads (the authors' code),
         else one per weight; see :func:`attention`.
+    :param eval_attention_dropout: Keep the dropout on the attention weights in evaluation mode too, as the authors'
+        code does (their attention block leaves out its evaluation flag; docs/fidelity.md): their policy acts and is
+        evaluated with it. The residual and MLP dropouts stop in evaluation mode either way. Off by default: acting
+        and evaluation without noise, and with the incremental cache (see :meth:`Backbone.draws_eval_dropout`).
     """
 
     def __init__(
@@ -202,12 +208,14 @@ class PreLNBlock(nn.Module):
         dropout: float,
         causal: bool,
         shared_attention_dropout: bool = True,
+        eval_attention_dropout: bool = False,
     ):
         super().__init__()
         if width % num_heads != 0:
             raise ValueError(f"width={width} must be divisible by num_heads={num_heads}.")
         self.num_heads, self.dropout, self.causal = num_heads, dropout, causal
         self.shared_attention_dropout = shared_attention_dropout
+        self.eval_attention_dropout = eval_attention_dropout
         self.attention_norm = nn.LayerNorm(width, eps=LAYER_NORM_EPS)
         self.qkv = nn.Linear(width, 3 * width)
         self.attention_output = nn.Linear(width, width)
@@ -236,9 +244,8 @@ class PreLNBlock(nn.Module):
         )
         if num_outputs is not None:
             q, x = q[:, :num_outputs], x[:, :num_outputs]
-        attended = attention(
-            q, k, v, self.dropout if self.training else 0.0, self.causal, self.shared_attention_dropout
-        )
+        attention_dropout = self.dropout if self.training or self.eval_attention_dropout else 0.0
+        attended = attention(q, k, v, attention_dropout, self.causal, self.shared_attention_dropout)
         outputs = x.shape[1]
         attended = attended.view(batch, self.num_heads, outputs, head_dim).transpose(1, 2).reshape(batch, outputs, width)
         x = x + self.output_dropout(self.attention_output(attended))
@@ -274,6 +281,7 @@ class CausalTransformer(nn.Module):
     :param feedforward_dim: Hidden width of the blocks' MLP.
     :param dropout: Dropout on the inputs, in attention and in the MLP.
     :param shared_attention_dropout: See :class:`PreLNBlock`.
+    :param eval_attention_dropout: See :class:`PreLNBlock`.
     """
 
     def __init__(
@@ -285,6 +293,7 @@ class CausalTransformer(nn.Module):
         feedforward_dim: int = 64,
         dropout: float = 0.1,
         shared_attention_dropout: bool = True,
+        eval_attention_dropout: bool = False,
     ):
         super().__init__()
         self.model_dim, self.num_heads = model_dim, num_heads
@@ -292,7 +301,9 @@ class CausalTransformer(nn.Module):
         self.input_dropout = Dropout(dropout)
         self.blocks = nn.Sequential(
             *(
-                PreLNBlock(model_dim, num_heads, feedforward_dim, dropout, True, shared_attention_dropout)
+                PreLNBlock(
+                    model_dim, num_heads, feedforward_dim, dropout, True, shared_attention_dropout, eval_attention_dropout
+                )
                 for _ in range(num_layers)
             )
         )
@@ -396,6 +407,16 @@ class Backbone(nn.Module):
         """Observation sequences ``(B, T, ...)`` per key -> states ``(B, T, output_dim)``."""
         return self.temporal(self.embedding(self.encoder(observations, batch_dims=2)))
 
+    @property
+    def draws_eval_dropout(self) -> bool:
+        """Whether evaluation mode still draws attention dropout (``eval_attention_dropout``, the authors' acting).
+
+        Then every pass draws new masks for every earlier step as well, as their code, which re-encodes its whole
+        memory at each env step, does; cached keys and values would keep the old ones, so :meth:`step` refuses and
+        acting recomputes the episode (:meth:`~sb3_apple.common.history.EpisodeHistory.latest_states`).
+        """
+        return any(isinstance(module, PreLNBlock) and module.eval_attention_dropout for module in self.modules())
+
     def new_cache(self, num_sequences: int, max_steps: int, device: torch.device) -> list[torch.Tensor]:
         """What :meth:`step` keeps of the earlier steps (the transformer's keys and values, the LSTM's carry)."""
         return self.temporal.new_cache(num_sequences, max_steps, device)
@@ -408,6 +429,11 @@ class Backbone(nn.Module):
         to ``forward`` over the whole sequences within float tolerance (tested)."""
         if self.training:
             raise RuntimeError("Backbone.step is for acting: call it in evaluation mode (set_training_mode(False)).")
+        if self.draws_eval_dropout:
+            raise RuntimeError(
+                "Backbone.step caches the earlier steps, but eval_attention_dropout draws new masks for them at every "
+                "pass: call the backbone on the whole episode instead (EpisodeHistory.latest_states does)."
+            )
         return self.temporal.step(self.embedding(self.encoder(observation, batch_dims=1)), cache, steps)
 
 
