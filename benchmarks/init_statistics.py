@@ -181,12 +181,12 @@ def theirs(path: Path, seeds: int, overrides: list[str]) -> None:
     _with_their_agent(path, overrides, measure)
 
 
-def _flatten(tree, prefix: str = "param") -> dict[str, np.ndarray]:
+def flatten_params(tree, prefix: str = "param") -> dict[str, np.ndarray]:
     """A Flax parameter tree as ``{"param/<module>/.../<name>": array}``."""
     flat: dict[str, np.ndarray] = {}
     for key, value in tree.items():
         path = f"{prefix}/{key}"
-        flat.update(_flatten(value, path) if hasattr(value, "items") else {path: np.asarray(value)})
+        flat.update(flatten_params(value, path) if hasattr(value, "items") else {path: np.asarray(value)})
     return flat
 
 
@@ -196,7 +196,7 @@ def their_weights(path: Path, out: Path, overrides: list[str]) -> None:
     def dump(agent, observations, previous, starts, step_no, actions):
         variables = _init(agent, observations, previous, 0)
         outputs = _their_outputs(agent, variables, observations, previous, starts, step_no, actions, 0)
-        np.savez(out, **_flatten(variables["params"]), **outputs)
+        np.savez(out, **flatten_params(variables["params"]), **outputs)
         print(f"wrote {out}: their initial weights and outputs")
 
     _with_their_agent(path, overrides, dump)
@@ -254,6 +254,47 @@ def load_their_weights(policy, weights) -> None:
     missing = [name for name in missing if "_target" not in name]
     if missing or unexpected:
         raise ValueError(f"the authors' weights do not cover our policy: missing {missing}, unexpected {unexpected}")
+
+
+def our_weights_in_flax_layout(policy) -> dict[str, np.ndarray]:
+    """Our AppleSAC policy's weights written the way the authors' Flax agent holds them (the inverse of
+    :func:`load_their_weights`): kernels (in, out), attention projections (in, heads, head_dim) and (heads, head_dim,
+    out), the two critics stacked, the actor's mean and log-std as two layers."""
+    weights, heads = {}, policy.backbone.temporal.num_heads
+    state = {name: value.detach().numpy().copy() for name, value in policy.state_dict().items()}  # not views
+    encoder = "param/sequence_encoders_actor/sequence_encoder/"
+    weights[encoder + "input_encoder/kernel"] = state["backbone.temporal.input_projection.weight"].T
+    weights[encoder + "input_encoder/bias"] = state["backbone.temporal.input_projection.bias"]
+    for block in range(len(policy.backbone.temporal.blocks)):
+        ours, width = f"backbone.temporal.blocks.{block}.", state["backbone.temporal.input_projection.bias"].shape[0]
+        attention = f"{encoder}transformer_encoder/layers_{2 * block}/"
+        mlp = f"{encoder}transformer_encoder/layers_{2 * block + 1}/"
+        for prefix, norm in ((attention, "attention_norm"), (mlp, "mlp_norm")):
+            weights[prefix + "LayerNorm_0/LayerNorm_0/scale"] = state[ours + norm + ".weight"]
+            weights[prefix + "LayerNorm_0/LayerNorm_0/bias"] = state[ours + norm + ".bias"]
+        for index, name in enumerate(("query", "key", "value")):
+            rows = slice(index * width, (index + 1) * width)
+            weights[f"{attention}MultiHeadDotProductAttention_0/{name}/kernel"] = (
+                state[ours + "qkv.weight"][rows].T.reshape(width, heads, width // heads))
+            weights[f"{attention}MultiHeadDotProductAttention_0/{name}/bias"] = (
+                state[ours + "qkv.bias"][rows].reshape(heads, width // heads))
+        weights[attention + "MultiHeadDotProductAttention_0/out/kernel"] = (
+            state[ours + "attention_output.weight"].T.reshape(heads, width // heads, width))
+        weights[attention + "MultiHeadDotProductAttention_0/out/bias"] = state[ours + "attention_output.bias"]
+        for layer, index in (("hidden1", 0), ("hidden2", 3)):
+            weights[f"{mlp}{layer}/kernel"] = state[f"{ours}mlp.{index}.weight"].T
+            weights[f"{mlp}{layer}/bias"] = state[f"{ours}mlp.{index}.bias"]
+    for index, rows in enumerate((slice(0, 2), slice(2, 4))):
+        weights[f"param/actor_head/inner/DenseGeneral_{index}/kernel"] = state["actor_head.weight"][rows].T
+        weights[f"param/actor_head/inner/DenseGeneral_{index}/bias"] = state["actor_head.bias"][rows]
+    weights["param/predictor_head/inner/kernel"] = state["prediction_head.weight"].T
+    weights["param/predictor_head/inner/bias"] = state["prediction_head.bias"]
+    critics = range(len(policy.critics))
+    for theirs, ours in (("backbone/intermediate_layer_0", "hidden1"), ("backbone/intermediate_layer_1", "hidden2"),
+                         ("VmapQFunctionCriticHead_0/DenseGeneral_0", "output")):
+        weights[f"param/q_function/{theirs}/kernel"] = np.stack([state[f"critics.{j}.{ours}.weight"].T for j in critics])
+        weights[f"param/q_function/{theirs}/bias"] = np.stack([state[f"critics.{j}.{ours}.bias"] for j in critics])
+    return weights
 
 
 def same_weights(path: Path, weights_path: Path) -> dict[str, float]:
@@ -320,13 +361,13 @@ def their_first_update(out: Path, overrides: list[str]) -> None:
 
     def capture_initial_state_and_critic_step(self, initial_agent_state):
         batch_size[0] = self.config.batch_size
-        jax.debug.callback(lambda params: keep("weights", _flatten(params)), initial_agent_state["params"])
+        jax.debug.callback(lambda params: keep("weights", flatten_params(params)), initial_agent_state["params"])
         state = initial_state(self, initial_agent_state)
         optimizer = self._SAC__critic_optimizer
 
         def update(gradients, optimizer_state, params):
             new_params, new_state = optimizer.update(gradients, optimizer_state, params)
-            jax.debug.callback(lambda g, p: (keep("gradients", _flatten(g)), keep("weights_after", _flatten(p))),
+            jax.debug.callback(lambda g, p: (keep("gradients", flatten_params(g)), keep("weights_after", flatten_params(p))),
                                gradients, new_params)
             return new_params, new_state
 

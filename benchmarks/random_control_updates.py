@@ -22,6 +22,15 @@ signals is the update alone (and the frameworks' numerics).
 ``--predictor-only`` trains the prediction loss alone (APPLE-RND on APPLE-SAC's configuration), on both sides, to
 tell which part of the update a difference comes from.
 
+``--save-initial-weights W.npz`` writes a side's initial weights in the Flax agent's layout (``param/<path>`` keys,
+as ``init_statistics.py theirs-weights``), and ``--initial-weights W.npz`` starts a side from such a file instead of
+its own draw (targets included), so that either code can start from the other's initialisation:
+
+    APPLE_REF_SRC=~/ref/apple_src python benchmarks/random_control_updates.py theirs --seed 2 --steps 8000 \
+        --save-initial-weights their_init_2.npz --out ~/runs/random_control/theirs_2 -- +experiments/dense/sac=sac ...
+    python benchmarks/random_control_updates.py ours --initial-weights their_init_2.npz --steps 8000 \
+        --out ~/runs/random_control/ours_from_their_init_2
+
 Both run on the 250K schedule of the issue-27 runs (the UTD ramp and learning rates of a 250K-step run).
 """
 
@@ -32,11 +41,18 @@ import os
 import sys
 from pathlib import Path
 
+if not __package__:  # run as a script: its package, for the sibling module below
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks import init_statistics
+
 # jax's int32 step counter: the largest step the comparison can hold.
 NEVER = 2**31 - 1
 
 
-def ours(seed: int, steps: int, out: Path, predictor_only: bool, frozen_critic: bool, no_dropout: bool) -> None:
+def ours(seed: int, steps: int, out: Path, predictor_only: bool, frozen_critic: bool, no_dropout: bool,
+         initial_weights: Path | None = None, save_initial_weights: Path | None = None):
+    """Our AppleSAC with random control for ``steps`` env steps; returns the model."""
+    import numpy as np
     import torch
 
     from sb3_apple import AppleRandomActionsSAC, AppleSAC
@@ -45,6 +61,13 @@ def ours(seed: int, steps: int, out: Path, predictor_only: bool, frozen_critic: 
     algorithm = AppleRandomActionsSAC if predictor_only else AppleSAC
     model = algorithm("CircleSquare-v0", seed=seed, schedule_horizon=250_000, tensorboard_log=str(out),
                       transformer_kwargs={"dropout": 0.0} if no_dropout else None)
+    if initial_weights is not None:
+        policy = model.policy
+        init_statistics.load_their_weights(policy, np.load(initial_weights))
+        policy.backbone_target.load_state_dict(policy.backbone.state_dict())
+        policy.critics_target.load_state_dict(policy.critics.state_dict())
+    if save_initial_weights is not None:
+        np.savez(save_initial_weights, **init_statistics.our_weights_in_flax_layout(model.policy))
     model.trains_critic = not (predictor_only or frozen_critic)
     sample_action = model._sample_action
     # SB3 draws the warm-up's uniform actions while num_timesteps < learning_starts: it never ends here.
@@ -52,10 +75,58 @@ def ours(seed: int, steps: int, out: Path, predictor_only: bool, frozen_critic: 
         lambda learning_starts, action_noise=None, n_envs=1: sample_action(NEVER, action_noise, n_envs)
     )
     model.learn(steps, log_interval=1, tb_log_name=f"sac_seed{seed}")
+    return model
+
+
+def _their_initial_weights(initial_weights: Path | None, save_initial_weights: Path | None) -> None:
+    """Wraps Flax's ``Module.init`` so that the authors' agent (the one module whose parameters hold both an actor
+    head and a Q-function) starts from ``initial_weights`` and/or writes its initial parameters to
+    ``save_initial_weights``. Their run takes its first agent state, and its targets, from that one ``init`` call
+    (``BaseAlgorithm._mk_initial_state``)."""
+    if initial_weights is None and save_initial_weights is None:
+        return
+    import flax
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    weights = None if initial_weights is None else dict(np.load(initial_weights))
+    module_init = flax.linen.Module.init
+
+    def init(self, *args, **kwargs):
+        variables = module_init(self, *args, **kwargs)
+        params = variables.get("params", {}) if hasattr(variables, "get") else {}
+        if not {"actor_head", "q_function"} <= set(params):
+            return variables
+        if weights is not None:
+            used = set()
+
+            def replace(path, leaf):
+                key = "param/" + "/".join(str(entry.key) for entry in path)
+                if key not in weights:
+                    if key.endswith("input_dims_dummy"):  # holds a shape, not a weight
+                        return leaf
+                    raise ValueError(f"{initial_weights} lacks {key!r}")
+                if weights[key].shape != leaf.shape:
+                    raise ValueError(f"{initial_weights}: {key!r} has shape {weights[key].shape}, not {leaf.shape}")
+                used.add(key)
+                return jnp.asarray(weights[key], dtype=leaf.dtype)
+
+            params = jax.tree_util.tree_map_with_path(replace, params)
+            if set(weights) - used:
+                raise ValueError(f"{initial_weights} holds weights the authors' agent lacks: {sorted(set(weights) - used)}")
+            variables = flax.core.copy(variables, add_or_replace={"params": params})
+        if save_initial_weights is not None:
+            jax.debug.callback(lambda tree: np.savez(save_initial_weights, **init_statistics.flatten_params(tree)),
+                               variables["params"])
+        return variables
+
+    flax.linen.Module.init = init
 
 
 def theirs(
-    seed: int, steps: int, out: Path, predictor_only: bool, frozen_critic: bool, no_dropout: bool, overrides: list[str]
+    seed: int, steps: int, out: Path, predictor_only: bool, frozen_critic: bool, no_dropout: bool, overrides: list[str],
+    initial_weights: Path | None = None, save_initial_weights: Path | None = None,
 ) -> None:
     """Their main.py, unchanged, with ``learning_starts`` read as never while the env step picks its action (the
     comparison is traced once, so the patch decides the compiled step)."""
@@ -88,6 +159,7 @@ def theirs(
         overrides = [*overrides, "algorithm.agent.transformer.attention_dropout_rate=0.0"]
     algorithm_class.learning_starts = property(patched_learning_starts)
     algorithm_class._step_env = patched_step_env
+    _their_initial_weights(initial_weights, save_initial_weights)
     import runpy
 
     sys.argv = [os.path.join(source, "main.py"), *overrides, f"seed={seed}", "algorithm.total_env_steps=250000",
@@ -144,6 +216,10 @@ def main() -> None:
                         help="no critic update: the actor (on the untrained critics), the temperature and the "
                              "predictor train (theirs disable_critic_update)")
     parser.add_argument("--no-dropout", action="store_true", help="every dropout of the backbone off")
+    parser.add_argument("--initial-weights", type=Path,
+                        help="start from these weights (Flax layout, as --save-initial-weights writes them) instead "
+                             "of the side's own draw")
+    parser.add_argument("--save-initial-weights", type=Path, help="write the side's initial weights here (.npz)")
     parser.add_argument("--out", type=Path, required=True, help="folder for the run's TensorBoard files")
     # theirs: the authors' hydra overrides follow "--" (split off here: they may start with "+")
     argv = sys.argv[1:]
@@ -152,11 +228,13 @@ def main() -> None:
     if args.side == "ours":
         if overrides:
             parser.error(f"ours takes no hydra overrides, got {overrides}")
-        ours(args.seed, args.steps, args.out, args.predictor_only, args.frozen_critic, args.no_dropout)
+        ours(args.seed, args.steps, args.out, args.predictor_only, args.frozen_critic, args.no_dropout,
+             args.initial_weights, args.save_initial_weights)
     elif "APPLE_REF_SRC" not in os.environ:
         parser.error("theirs needs APPLE_REF_SRC, the authors' checkout (shared/reference/jax_bench/README.md)")
     else:
-        theirs(args.seed, args.steps, args.out, args.predictor_only, args.frozen_critic, args.no_dropout, overrides)
+        theirs(args.seed, args.steps, args.out, args.predictor_only, args.frozen_critic, args.no_dropout, overrides,
+               args.initial_weights, args.save_initial_weights)
 
 
 if __name__ == "__main__":

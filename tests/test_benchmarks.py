@@ -232,52 +232,13 @@ def test_init_statistics_score_a_known_network_output_and_read_random_episodes(t
     assert len(lines) == 3 and "+-" in json.loads(lines[-1])["state_rms"]  # one line per seed, then mean +- std
 
 
-def _in_flax_layout(policy) -> dict[str, np.ndarray]:
-    """Our policy's weights written the way the authors' Flax agent holds them: kernels (in, out), attention
-    projections (in, heads, head_dim) and (heads, head_dim, out), the two critics stacked, the actor's mean and
-    log-std as two layers."""
-    weights, heads = {}, policy.backbone.temporal.num_heads
-    state = {name: value.detach().numpy().copy() for name, value in policy.state_dict().items()}  # not views
-    encoder = "param/sequence_encoders_actor/sequence_encoder/"
-    weights[encoder + "input_encoder/kernel"] = state["backbone.temporal.input_projection.weight"].T
-    weights[encoder + "input_encoder/bias"] = state["backbone.temporal.input_projection.bias"]
-    for block in range(len(policy.backbone.temporal.blocks)):
-        ours, width = f"backbone.temporal.blocks.{block}.", state["backbone.temporal.input_projection.bias"].shape[0]
-        attention = f"{encoder}transformer_encoder/layers_{2 * block}/"
-        mlp = f"{encoder}transformer_encoder/layers_{2 * block + 1}/"
-        for prefix, norm in ((attention, "attention_norm"), (mlp, "mlp_norm")):
-            weights[prefix + "LayerNorm_0/LayerNorm_0/scale"] = state[ours + norm + ".weight"]
-            weights[prefix + "LayerNorm_0/LayerNorm_0/bias"] = state[ours + norm + ".bias"]
-        for index, name in enumerate(("query", "key", "value")):
-            rows = slice(index * width, (index + 1) * width)
-            weights[f"{attention}MultiHeadDotProductAttention_0/{name}/kernel"] = (
-                state[ours + "qkv.weight"][rows].T.reshape(width, heads, width // heads))
-            weights[f"{attention}MultiHeadDotProductAttention_0/{name}/bias"] = (
-                state[ours + "qkv.bias"][rows].reshape(heads, width // heads))
-        weights[attention + "MultiHeadDotProductAttention_0/out/kernel"] = (
-            state[ours + "attention_output.weight"].T.reshape(heads, width // heads, width))
-        weights[attention + "MultiHeadDotProductAttention_0/out/bias"] = state[ours + "attention_output.bias"]
-        for layer, index in (("hidden1", 0), ("hidden2", 3)):
-            weights[f"{mlp}{layer}/kernel"] = state[f"{ours}mlp.{index}.weight"].T
-            weights[f"{mlp}{layer}/bias"] = state[f"{ours}mlp.{index}.bias"]
-    for index, rows in enumerate((slice(0, 2), slice(2, 4))):
-        weights[f"param/actor_head/inner/DenseGeneral_{index}/kernel"] = state["actor_head.weight"][rows].T
-        weights[f"param/actor_head/inner/DenseGeneral_{index}/bias"] = state["actor_head.bias"][rows]
-    weights["param/predictor_head/inner/kernel"] = state["prediction_head.weight"].T
-    weights["param/predictor_head/inner/bias"] = state["prediction_head.bias"]
-    for theirs, ours in (("backbone/intermediate_layer_0", "hidden1"), ("backbone/intermediate_layer_1", "hidden2"),
-                         ("VmapQFunctionCriticHead_0/DenseGeneral_0", "output")):
-        weights[f"param/q_function/{theirs}/kernel"] = np.stack([state[f"critics.{j}.{ours}.weight"].T for j in (0, 1)])
-        weights[f"param/q_function/{theirs}/bias"] = np.stack([state[f"critics.{j}.{ours}.bias"] for j in (0, 1)])
-    return weights
-
-
 def test_the_authors_weights_load_into_our_policy_by_flax_conventions():
-    """benchmarks/init_statistics.py load_their_weights: weights written in the Flax agent's layout load back into
-    every tensor of a differently initialised policy; a missing one is an error that names it."""
+    """benchmarks/init_statistics.py: our weights written in the Flax agent's layout (our_weights_in_flax_layout)
+    load back into every tensor of a differently initialised policy (load_their_weights); a missing one is an error
+    that names it."""
     torch.set_num_threads(1)
     source, target = AppleSAC("CircleSquare-v0", seed=0).policy, AppleSAC("CircleSquare-v0", seed=1).policy
-    weights = _in_flax_layout(source)
+    weights = init_statistics.our_weights_in_flax_layout(source)
     init_statistics.load_their_weights(target, weights)
     for name, value in source.state_dict().items():
         if "_target" not in name:
@@ -285,6 +246,25 @@ def test_the_authors_weights_load_into_our_policy_by_flax_conventions():
     del weights["param/predictor_head/inner/bias"]
     with pytest.raises(ValueError, match="param/predictor_head/inner/bias"):
         init_statistics.load_their_weights(AppleSAC("CircleSquare-v0", seed=2).policy, weights)
+
+
+def test_random_control_updates_starts_our_side_from_given_initial_weights(tmp_path):
+    """benchmarks/random_control_updates.py ours --initial-weights: a run starts from the file's weights, not its
+    seed's draw (what --save-initial-weights writes back is the file), and the targets start equal to them."""
+    first, second = tmp_path / "seed_0.npz", tmp_path / "from_seed_0.npz"
+    random_control_updates.ours(0, 40, tmp_path / "a", False, False, False, save_initial_weights=first)
+    model = random_control_updates.ours(1, 40, tmp_path / "b", False, False, False, initial_weights=first,
+                                        save_initial_weights=second)  # 40 steps: no update yet
+    saved, started = np.load(first), np.load(second)
+    assert sorted(saved) == sorted(started)
+    for key in saved:
+        np.testing.assert_array_equal(started[key], saved[key], err_msg=key)
+    policy = model.policy
+    for online, target in ((policy.backbone, policy.backbone_target), (policy.critics, policy.critics_target)):
+        for name, value in online.state_dict().items():
+            assert torch.equal(target.state_dict()[name], value), name
+    own_draw = init_statistics.our_weights_in_flax_layout(AppleSAC("CircleSquare-v0", seed=1).policy)
+    assert not np.array_equal(own_draw["param/predictor_head/inner/kernel"], saved["param/predictor_head/inner/kernel"])
 
 
 def test_random_control_updates_sets_both_sides_signals_beside_each_other(tmp_path, capsys):
@@ -322,13 +302,13 @@ def test_the_first_update_beside_the_authors_reads_their_capture_and_finds_our_o
         last = -torch.nn.functional.cross_entropy(logits, torch.as_tensor(data["labels"]).long(), reduction="none") / np.log(2)
     target = np.full((4, 16), -5.0, np.float32)
     target[:, -1] = last.numpy()
-    weights = _in_flax_layout(policy)
+    weights = init_statistics.our_weights_in_flax_layout(policy)
     states = policy.backbone(observations)
     q = policy.q_values(states[:, :-1].reshape(-1, states.shape[-1]), torch.as_tensor(data["actions"]).reshape(-1, 2))
     sum(((qj - torch.as_tensor(target).reshape(-1)) ** 2).mean() for qj in q).backward()
     gradients = {"grad" + key[len("param"):]: value for key, value in _in_flax_layout_of_grads(policy).items()}
     policy.critic_optimizer.step()
-    after = _in_flax_layout(policy)
+    after = init_statistics.our_weights_in_flax_layout(policy)
     for name, arrays in (("weights", weights), ("batch", batch), ("target", {"target": target}),
                          ("gradients", gradients), ("weights_after", after)):
         np.savez(tmp_path / f"{name}.npz", **arrays)
@@ -346,5 +326,5 @@ def _in_flax_layout_of_grads(policy) -> dict[str, np.ndarray]:
     with torch.no_grad():
         for target, source in zip(holder.parameters(), policy.parameters(), strict=True):
             target.copy_(source.grad if source.grad is not None else torch.zeros_like(source))
-    return {key: value for key, value in _in_flax_layout(holder).items()
+    return {key: value for key, value in init_statistics.our_weights_in_flax_layout(holder).items()
             if not key.startswith(("param/actor_head", "param/predictor_head"))}
