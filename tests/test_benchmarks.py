@@ -194,8 +194,8 @@ def test_the_authors_seeds_are_read_from_their_tensorboard_files_and_set_beside_
     assert verdict == ("Verdict: our seeds reach 0.8 train final at 6.2K +- 1.2K env steps (mean +- std over 2 "
                        "seeds), the authors' at 8.8K +- 1.2K (2 seeds): ours 2.5K earlier, more than the seeds' "
                        "spread (1.2K, the pooled std); an exact permutation test of the mean difference (all 6 "
-                       "splits of the seeds) gives p = 0.67, so at 2 + 2 seeds it is not told from chance. Still "
-                       "running, not counted: ours 2 (at 2.5K).")
+                       "splits of the seeds) gives p = 0.67, so at 2 + 2 seeds it is not told from chance. Short "
+                       "of the runs' 7.5K, not counted: ours 2 (at 2.5K).")
     # the temperature, the one signal both sides logged: ours 0.1 and 0.2 (seeds 0, 1), theirs 0.7 and 0.5 in turn
     assert "| env steps | temperature alpha, ours | temperature alpha, theirs |" in lines
     assert "| 5K | 0.15 +- 0.05 (2) | 0.58 +- 0 (2) |" in lines  # theirs: 0.5, 0.7, 0.5, 0.7, 0.5 at 3K-5K

@@ -176,8 +176,8 @@ def verdict(ours: list[float], theirs: list[float], threshold: float, alpha: flo
 
 def counted_verdict(meta: dict, ends: np.ndarray, ours: Side, theirs: Side, threshold: float, width: int) -> str:
     """:func:`verdict` over the seeds that have run the folder's length (``"steps"`` in its ``results.json``; every
-    seed without it), naming those still running: counting a running seed only once it takes off would favour
-    early take-offs."""
+    seed without it), naming those short of it (running or stopped): counting a seed only once it takes off would
+    favour early take-offs."""
     length = meta.get("steps", 0)
     counted, running = [], []
     for side in (ours, theirs):
@@ -187,7 +187,8 @@ def counted_verdict(meta: dict, ends: np.ndarray, ours: Side, theirs: Side, thre
         running += [f"{side.name} {seed.removeprefix('seed_')} (at {last / 1000:.1f}K)"
                     for seed, last, ok in zip(side.seeds, side.last_steps, done, strict=True) if not ok]
     text = verdict(counted[0], counted[1], threshold)
-    return text + (f" Still running, not counted: {', '.join(running)}." if running else "")
+    short = f" Short of the runs' {length / 1000:g}K, not counted: {', '.join(running)}."
+    return text + (short if running else "")
 
 
 def folder_verdict(folder: Path, width: int = WINDOW, threshold: float = THRESHOLD) -> str:
