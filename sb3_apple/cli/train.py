@@ -30,7 +30,9 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> None:
     parser.add_argument("--eval-every", type=int, default=5000, help="env steps between evaluations")
     parser.add_argument("--eval-episodes", type=int, default=200, help="episodes per evaluation")
     parser.add_argument("--checkpoint-every", type=int, default=5000, help="env steps between checkpoints")
-    parser.add_argument("--override", nargs="*", default=[], help="preset fields, e.g. learning_starts=1000")
+    parser.add_argument("--override", nargs="*", default=[],
+                        help="preset fields or other constructor arguments of the algorithm, as Python literals, e.g. "
+                             "learning_starts=1000 or 'transformer_kwargs={\"eval_attention_dropout\": True}'")
     parser.add_argument("--env-kwargs", nargs="*", default=[],
                         help="arguments of the training and evaluation envs, e.g. digits=sklearn")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the updates are too small to gain)")
