@@ -402,6 +402,8 @@ class Backbone(nn.Module):
         else:
             raise ValueError(f"temporal_model must be 'transformer' or 'lstm', got {temporal_model!r}.")
         self.output_dim = self.temporal.output_dim
+        # Read at every acting step (draws_eval_dropout): walking all modules there cost 0.24 ms on the ViT backbone.
+        self._attention_blocks = tuple(module for module in self.modules() if isinstance(module, PreLNBlock))
 
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
         """Observation sequences ``(B, T, ...)`` per key -> states ``(B, T, output_dim)``."""
@@ -415,7 +417,7 @@ class Backbone(nn.Module):
         memory at each env step, does; cached keys and values would keep the old ones, so :meth:`step` refuses and
         acting recomputes the episode (:meth:`~sb3_apple.common.history.EpisodeHistory.latest_states`).
         """
-        return any(isinstance(module, PreLNBlock) and module.eval_attention_dropout for module in self.modules())
+        return any(block.eval_attention_dropout for block in self._attention_blocks)
 
     def new_cache(self, num_sequences: int, max_steps: int, device: torch.device) -> list[torch.Tensor]:
         """What :meth:`step` keeps of the earlier steps (the transformer's keys and values, the LSTM's carry)."""
