@@ -115,10 +115,11 @@ def test_the_results_page_is_written_from_the_curves(tmp_path, monkeypatch):
     from sb3_apple.experiments.paper import PaperCurves
 
     results = tmp_path / "results"
-    for seed, rows in ((0, ["5000,0.5,0.6", "10000,0.8,0.9"]), (1, ["5000,0.7,0.8"])):  # seed 1 is behind
+    for seed, rows in ((0, ["5000,0.5,0.6,0.4", "10000,0.8,0.9,0.7"]), (1, ["5000,0.7,0.8,0.6"])):  # seed 1 is behind
         run = results / "circle" / "CircleSquare-v0" / "runs" / "crossq" / f"seed_{seed}"
         run.mkdir(parents=True)
-        (run / "curve.csv").write_text("step,accuracy_final,train_accuracy_final\n" + "\n".join(rows) + "\n")
+        header = "step,accuracy_final,train_accuracy_final,correct_label_prob_final\n"
+        (run / "curve.csv").write_text(header + "\n".join(rows) + "\n")
     (results / "circle" / "results.json").write_text(json.dumps({
         "title": "CircleSquare", "env": "CircleSquare-v0", "methods": ["crossq", "sac"], "protocol": "p",
         "machine": "m", "wall_time": {"crossq": "1 h"}, "commands": ["sb3-apple reproduce ..."], "notes": ["n.md"]}))
@@ -132,7 +133,7 @@ def test_the_results_page_is_written_from_the_curves(tmp_path, monkeypatch):
     monkeypatch.setattr(results_page, "PAGE", tmp_path / "RESULTS.md")
     text = results_page.page(PaperCurves(tmp_path / "paper"))
     # both seeds at 5K, the last step they share; the paper interpolated there
-    assert "| crossq | 2 | 5K | 0.600 +- 0.100 | 0.700 +- 0.100 | - | 0.600 +- 0.200 | 1 h |" in text
+    assert "| crossq | 2 | 5K | 0.600 +- 0.100 | 0.500 +- 0.100 | 0.700 +- 0.100 | - | 0.600 +- 0.200 | 1 h |" in text
     assert "| sac | 0 | - | (no row yet) |" in text
     assert "| 2.0x |" in text and "`superseded/old`" in text and "## Open questions" in text
 
