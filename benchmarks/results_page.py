@@ -5,9 +5,10 @@
 
 Each folder of ``benchmarks/results/`` with a ``results.json`` (title, env, methods, protocol, machine, wall time,
 commands, notes) becomes a section: one table of every method at the last step all its seeds reached (ours mean +-
-std over seeds, the paper's 5-seed mean +- std interpolated at the same step) and the folder's overlay plot
-(``curves.png``, drawn by ``sb3-apple report``); a folder whose ``results.json`` names ``theirs`` sets our seeds beside
-the authors' code instead (``sb3_apple.experiments.take_off``; plots ``take_off.png`` and ``signals.png``, drawn by
+std over seeds, the paper's 5-seed mean +- std interpolated at the same step) and the folder's overlay plots
+(``curves.png``, drawn by ``sb3-apple report``, and ``curves_clp.png`` of p(true label) where the folder has one,
+from ``--metric correct_label_prob``); a folder whose ``results.json`` names ``theirs`` sets our seeds beside the
+authors' code instead (``sb3_apple.experiments.take_off``; plots ``take_off.png`` and ``signals.png``, drawn by
 ``benchmarks/take_off.py report``). ``speed.csv`` becomes the speed table and ``open_questions.md`` closes
 the page. Folders under ``superseded/`` are listed, not tabulated.
 """
@@ -91,7 +92,8 @@ def section(folder: Path, paper: PaperCurves) -> list[str]:
         ]
         for row in rows(folder, paper):
             lines.append("| " + " | ".join([*row, meta["wall_time"].get(row[0], "-")]) + " |")
-        plots = [env_dir / "curves.png"]
+        # curves_clp.png (``sb3-apple report --metric correct_label_prob``): p(true label), where accuracy is unclear
+        plots = [env_dir / "curves.png", env_dir / "curves_clp.png"]
     for plot in plots:
         if plot.exists():
             lines += ["", f"![{env}]({plot.relative_to(PAGE.parent).as_posix()})"]

@@ -126,6 +126,7 @@ def test_the_results_page_is_written_from_the_curves(tmp_path, monkeypatch):
     (results / "superseded" / "old").mkdir(parents=True)
     (results / "speed.csv").write_text("date,cpu,what,ours,theirs,ratio,command,note\nd,c,w,2,1,2.0x,cmd,n.md\n")
     (results / "open_questions.md").write_text("## Open questions\n")
+    (results / "circle" / "CircleSquare-v0" / "curves_clp.png").write_bytes(b"")  # linked; curves.png is not there
     paper = tmp_path / "paper" / "CircleSquare-v0" / "crossq"
     paper.mkdir(parents=True)
     (paper / "train_final.csv").write_text("x,y_mean,y_std\n0,0.5,0.1\n10000,0.7,0.3\n")
@@ -136,6 +137,7 @@ def test_the_results_page_is_written_from_the_curves(tmp_path, monkeypatch):
     assert "| crossq | 2 | 5K | 0.600 +- 0.100 | 0.500 +- 0.100 | 0.700 +- 0.100 | - | 0.600 +- 0.200 | 1 h |" in text
     assert "| sac | 0 | - | (no row yet) |" in text
     assert "| 2.0x |" in text and "`superseded/old`" in text and "## Open questions" in text
+    assert "(results/circle/CircleSquare-v0/curves_clp.png)" in text and "curves.png)" not in text
 
 
 def test_the_authors_seeds_are_read_from_their_tensorboard_files_and_set_beside_ours(tmp_path, monkeypatch):
