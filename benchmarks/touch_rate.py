@@ -8,6 +8,10 @@ episodes: the env is seeded alike for each, and which object an episode shows do
 the touch rate per threshold for the model (actions sampled, as in evaluation) and for random actions, and the
 mean and spread of the model's actions. Use it when a trained policy's predictor does not beat random touches: it
 tells whether the policy touches the object at all.
+
+It also prints the model's prediction loss (the env's, read as base reward less reward) on the steps that touch and
+on those that do not, under random touches and under the model's own: while the predictor is still near uniform,
+this says whether the reward could have taught the policy to seek or avoid the object.
 """
 
 from __future__ import annotations
@@ -28,10 +32,12 @@ THRESHOLDS = (0.02, 0.04, 0.08, 0.16)
 
 
 def touch_rates(
-    env_id: str, model: Any | None, episodes: int, num_envs: int = 16, seed: int = 0
-) -> tuple[np.ndarray, np.ndarray]:
-    """Run ``episodes`` whole episodes with the model's sampled actions (``model=None``: uniform random ones) and
-    return the touch rate at each of :data:`THRESHOLDS` and the actions taken ``(steps, action_dims)``."""
+    env_id: str, model: Any | None, episodes: int, num_envs: int = 16, seed: int = 0, random_actions: bool = False
+) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
+    """Run ``episodes`` whole episodes with the model's sampled actions (uniform random ones with ``random_actions``
+    or without a model) and its predictions (zeros without a model); return the touch rate at each of
+    :data:`THRESHOLDS`, the actions taken ``(steps, action_dims)`` and the mean prediction loss on the steps that touch
+    and on those that do not (at the lowest threshold)."""
     vector_env = gym.make_vec(env_id, num_envs=num_envs)
     sensor = getattr(vector_env.unwrapped, "sensor", None)
     if sensor is None:
@@ -46,23 +52,28 @@ def touch_rates(
     env.seed(seed)
     observation = env.reset()
     state, episode_start = None, np.ones(num_envs, dtype=bool)
-    deviations, actions, finished = [], [], 0
+    deviations, actions, losses, finished = [], [], [], 0
     while finished < episodes:
         images = observation["sensor_img"].astype(np.float32)
         deviations.append(np.abs(images - empty).reshape(num_envs, -1).max(axis=1) / image_range)
         if model is None:
-            uniform = generator.uniform(action_space.low, action_space.high, (num_envs, *action_space.shape))
-            action = {"action": uniform.astype(np.float32),
-                      "prediction": np.zeros((num_envs, *prediction_space.shape), dtype=np.float32)}
+            action = {"prediction": np.zeros((num_envs, *prediction_space.shape), dtype=np.float32)}
         else:
             action, state = model.predict(observation, state, episode_start, deterministic=False)
+            action = dict(action)
+        if model is None or random_actions:
+            uniform = generator.uniform(action_space.low, action_space.high, (num_envs, *action_space.shape))
+            action["action"] = uniform.astype(np.float32)
         actions.append(np.asarray(action["action"]))
-        observation, _, dones, _ = env.step(action)
+        observation, reward, dones, infos = env.step(action)
+        losses.append(np.array([info["base_reward"] for info in infos]) - reward)
         episode_start = dones
         finished += int(dones.sum())
     env.close()
-    deviation = np.concatenate(deviations)
-    return np.array([(deviation > threshold).mean() for threshold in THRESHOLDS]), np.concatenate(actions)
+    deviation, loss = np.concatenate(deviations), np.concatenate(losses)
+    touched = deviation > THRESHOLDS[0]
+    return (np.array([(deviation > threshold).mean() for threshold in THRESHOLDS]), np.concatenate(actions),
+            (float(loss[touched].mean()), float(loss[~touched].mean())))
 
 
 def main() -> None:
@@ -77,11 +88,12 @@ def main() -> None:
     model = METHODS[args.method].algorithm.load(args.model)
     env_id = evaluation_env_id(args.env)
     print(f"{env_id}, {args.episodes} episodes each; touch = image differs from the empty one by more than")
-    print(f"{'policy':<10} " + " ".join(f"{threshold:>6.2f}" for threshold in THRESHOLDS))
-    results = {name: touch_rates(env_id, policy, args.episodes, seed=args.seed)
-               for name, policy in (("random", None), (args.method, model))}
-    for name, (rates, _) in results.items():
-        print(f"{name:<10} " + " ".join(f"{rate:>6.3f}" for rate in rates))
+    print(f"{'policy':<10} " + " ".join(f"{threshold:>6.2f}" for threshold in THRESHOLDS)
+          + f"   {args.method}'s prediction loss: touching / not")
+    results = {name: touch_rates(env_id, model, args.episodes, seed=args.seed, random_actions=name == "random")
+               for name in ("random", args.method)}
+    for name, (rates, _, (touching, empty)) in results.items():
+        print(f"{name:<10} " + " ".join(f"{rate:>6.3f}" for rate in rates) + f"   {touching:.3f} / {empty:.3f}")
     actions = results[args.method][1]
     print(f"{args.method} actions: mean {np.round(actions.mean(axis=0), 3)}, std {np.round(actions.std(axis=0), 3)} "
           f"(uniform on [-1, 1]: std 0.577)")

@@ -64,11 +64,19 @@ def test_touch_rate_counts_the_steps_whose_image_shows_contact():
             return {"action": np.tile(np.float32([1, 1, 0]), (count, 1)),
                     "prediction": np.zeros((count, 10), np.float32)}, None
 
-    random_rates, random_actions = touch_rate.touch_rates("TactileMNIST-test-v0", None, episodes=16, num_envs=8)
-    corner_rates, corner_actions = touch_rate.touch_rates("TactileMNIST-test-v0", Corner(), episodes=16, num_envs=8)
+    random_rates, random_actions, random_losses = touch_rate.touch_rates("TactileMNIST-test-v0", None, episodes=16,
+                                                                        num_envs=8)
+    corner_rates, corner_actions, _ = touch_rate.touch_rates("TactileMNIST-test-v0", Corner(), episodes=16, num_envs=8)
     assert 0.2 < random_rates[0] < 0.9 and np.all(np.diff(random_rates) <= 0)  # fewer touches at higher thresholds
     assert corner_rates[0] < random_rates[0] - 0.2, (corner_rates, random_rates)
     assert random_actions.shape == corner_actions.shape and random_actions.shape[1] == 3
+    # zero logits cost ln 10 on every step, touching or not
+    np.testing.assert_allclose(random_losses, np.log(10), rtol=1e-5)
+    # the corner model's predictions with random actions: its touches are random ones, its loss still its own
+    mixed_rates, mixed_actions, _ = touch_rate.touch_rates("TactileMNIST-test-v0", Corner(), episodes=16, num_envs=8,
+                                                           random_actions=True)
+    np.testing.assert_array_equal(mixed_rates, random_rates)
+    np.testing.assert_array_equal(mixed_actions, random_actions)
     with pytest.raises(SystemExit, match="CircleSquare-v0 has no tactile sensor"):
         touch_rate.touch_rates("CircleSquare-v0", None, episodes=1)
 
