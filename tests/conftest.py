@@ -15,14 +15,15 @@ CIFAR_RECORDS_PER_FILE = 4
 torch.set_num_threads(1)
 
 # The tactile objects are built once per test session into a fresh cache, never into the user's own, and removed
-# when the session ends.
-os.environ["APPLE_ENVS_CACHE"] = tempfile.mkdtemp(prefix="apple_envs_cache_")
+# when the session ends. pytest-xdist's workers inherit the cache of the process that started them (writes to it are
+# atomic), so a set that one worker built is there for the other; that process removes it.
+if "PYTEST_XDIST_WORKER" not in os.environ:
+    os.environ["APPLE_ENVS_CACHE"] = tempfile.mkdtemp(prefix="apple_envs_cache_")
 
 
-@pytest.fixture(scope="session", autouse=True)
-def _remove_the_object_cache():
-    yield
-    shutil.rmtree(os.environ["APPLE_ENVS_CACHE"], ignore_errors=True)
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        shutil.rmtree(os.environ["APPLE_ENVS_CACHE"], ignore_errors=True)
 
 
 def _write_cifar10_binary(path: Path, images: np.ndarray, labels: np.ndarray) -> None:
