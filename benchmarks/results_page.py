@@ -4,7 +4,7 @@
     python benchmarks/results_page.py --check    # exits 1 if either is not what the data gives
 
 Each folder of ``benchmarks/results/`` with a ``results.json`` (title, env, methods, protocol, machine, wall time,
-commands, notes) becomes a section: one table of every method at the last step all its seeds reached (ours mean +-
+commands, notes; ``readme_env``, how the README's table names its env where the env alone would mislead) becomes a section: one table of every method at the last step all its seeds reached (ours mean +-
 std over seeds, the paper's 5-seed mean +- std interpolated at the same step) and the folder's overlay plots
 (``curves.png``, drawn by ``sb3-apple report``, and ``curves_clp.png`` of p(true label) where the folder has one,
 from ``--metric correct_label_prob``); a folder whose ``results.json`` names ``theirs`` sets our seeds beside the
@@ -153,8 +153,8 @@ def readme_table(paper: PaperCurves) -> str:
         if "theirs" in meta:
             verdicts.append(f"{meta['title']}: {take_off.folder_verdict(folder)}")
             continue
-        note = " (generated table)" if meta["env"] == "MHSB-v0" else ""
-        lines += ["| " + " | ".join([meta["env"] + note, *row]) + " |" for row in rows(folder, paper) if row[1] != "0"]
+        env = meta.get("readme_env", meta["env"])
+        lines += ["| " + " | ".join([env, *row]) + " |" for row in rows(folder, paper) if row[1] != "0"]
     return "\n".join([*lines, *(f"\n{verdict}" for verdict in verdicts)])
 
 
