@@ -53,8 +53,8 @@ setup(
         "rich>=13.9.4,<16",  # with tqdm: SB3's progress bar, which ApplePPO and HAM use
     ],
     extras_require={
-        "test": ["pytest>=8.3.5,<10", "pytest-xdist>=3.6.1,<4", "ruff>=0.17", "mypy>=2.4,<3", "matplotlib>=3.9.2,<4", "imageio>=2.35.1,<3",
-                 "imageio-ffmpeg>=0.5.1,<1", "h5py>=3.11,<4"],
+        "test": ["pytest>=8.3.5,<10", "pytest-xdist>=3.6.1,<4", "ruff>=0.17", "mypy>=2.4,<3", "matplotlib>=3.9.2,<4",
+                 "imageio>=2.35.1,<3", "imageio-ffmpeg>=0.5.1,<1", "h5py>=3.11,<4"],
         "hdf5": ["h5py>=3.11,<4"],  # HAM's objects.hdf5 for MHSB
         "taxim": ["taxim[jax-cpu]>=1.4.1"],  # sensor="taxim"
         "benchmarks": ["matplotlib>=3.9.2,<4"],

@@ -4,13 +4,14 @@
     python benchmarks/results_page.py --check    # exits 1 if either is not what the data gives
 
 Each folder of ``benchmarks/results/`` with a ``results.json`` (title, env, methods, protocol, machine, wall time,
-commands, notes; ``readme_env``, how the README's table names its env where the env alone would mislead) becomes a section: one table of every method at the last step all its seeds reached (ours mean +-
-std over seeds, the paper's 5-seed mean +- std interpolated at the same step) and the folder's overlay plots
-(``curves.png``, drawn by ``sb3-apple report``, and ``curves_clp.png`` of p(true label) where the folder has one,
-from ``--metric correct_label_prob``); a folder whose ``results.json`` names ``theirs`` sets our seeds beside the
-authors' code instead (``sb3_apple.experiments.take_off``; plots ``take_off.png`` and ``signals.png``, drawn by
-``benchmarks/take_off.py report``). ``speed.csv`` becomes the speed table and ``open_questions.md`` closes
-the page. Folders under ``superseded/`` are listed, not tabulated.
+commands, notes; ``readme_env``, how the README's table names its env where the env alone would mislead) becomes a
+section: one table of every method at the last step all its seeds reached (ours mean +- std over seeds, the
+paper's 5-seed mean +- std interpolated at the same step) and the folder's overlay plots (``curves.png``, drawn by
+``sb3-apple report``, and ``curves_clp.png`` of p(true label) where the folder has one, from ``--metric
+correct_label_prob``); a folder whose ``results.json`` names ``theirs`` sets our seeds beside the authors' code
+instead (``sb3_apple.experiments.take_off``; plots ``take_off.png`` and ``signals.png``, drawn by
+``benchmarks/take_off.py report``). ``speed.csv`` becomes the speed table and ``open_questions.md`` closes the page.
+Folders under ``superseded/`` are listed, not tabulated.
 """
 
 from __future__ import annotations
