@@ -286,8 +286,8 @@ def digit_skeleton(image: np.ndarray, upsample: int = 280) -> BaseGeometry:
     for dr, dc in ((0, 1), (1, -1), (1, 0), (1, 1)):
         rows, cols = np.nonzero(skeleton & padded[1 + dr : 1 + dr + upsample, 1 + dc : 1 + dc + upsample])
         segments.append(np.stack([np.stack([cols, -rows], -1), np.stack([cols + dc, -(rows + dr)], -1)], 1))
-    lines = shapely.line_merge(shapely.multilinestrings(shapely.linestrings(np.concatenate(segments).astype(np.float64))))
-    lines = lines.simplify(1.0 / 3.0)
+    pairs = shapely.linestrings(np.concatenate(segments).astype(np.float64))
+    lines = shapely.line_merge(shapely.multilinestrings(pairs)).simplify(1.0 / 3.0)
     centre = (upsample - 1) / 2
     lines = shapely.affinity.translate(lines, -centre, centre)
     return shapely.affinity.scale(lines, 1.0 / upsample, 1.0 / upsample, origin=(0, 0))
