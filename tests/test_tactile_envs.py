@@ -108,7 +108,6 @@ def test_a_tube_has_a_round_cross_section_and_its_exact_volume():
     assert np.all(across[np.abs(offsets) > radius + resolution] == 0)
 
 
-
 def test_a_digit_skeleton_follows_the_middle_of_its_strokes():
     """A ring and a bar drawn 3 pixels thick on a 28 x 28 frame: the ring's centre line is one loop at its radius,
     the bar's one line down its middle, both in frame units (side 1, origin at the centre, y up)."""
