@@ -1,5 +1,5 @@
-"""What the command lines share: their help formatter and the parsing of ``key=value`` overrides (no torch here,
-so that env-only commands start fast)."""
+"""What the command lines share: their help formatter, the options of a training run and the parsing of
+``key=value`` overrides (no torch here, so that env-only commands start fast)."""
 
 from __future__ import annotations
 
@@ -16,6 +16,21 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescript
         if action.default is None or action.required or "default" in (action.help or ""):
             return action.help
         return super()._get_help_string(action)
+
+
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of how a run is evaluated, checkpointed and configured, which ``train`` and ``reproduce`` share
+    (read back by :func:`parse_overrides` for ``--override`` and ``--env-kwargs``)."""
+    parser.add_argument("--eval-every", type=int, default=5000, help="env steps between evaluations")
+    parser.add_argument("--eval-episodes", type=int, default=200, help="episodes per evaluation")
+    parser.add_argument("--checkpoint-every", type=int, default=5000, help="env steps between checkpoints")
+    parser.add_argument("--override", nargs="*", default=[],
+                        help="preset fields or other constructor arguments of the algorithm, as Python literals, e.g. "
+                             "learning_starts=1000 or 'transformer_kwargs={\"eval_attention_dropout\": True}'")
+    parser.add_argument("--env-kwargs", nargs="*", default=[],
+                        help="arguments of the training and evaluation envs, e.g. digits=sklearn or "
+                             "mnist_dir=path/to/MNIST/raw (TactileMNIST's digit set); a run resumes only with the ones "
+                             "it started with")
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:

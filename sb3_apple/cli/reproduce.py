@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_apple.cli.common import HelpFormatter, parse_overrides
+from sb3_apple.cli.common import HelpFormatter, add_run_arguments, parse_overrides
 from sb3_apple.experiments.methods import METHODS
 from sb3_apple.experiments.paper import PAPER_STEPS, PaperCurves, default_paper_curves, read_columns
 from sb3_apple.experiments.training import train_run
@@ -222,16 +222,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> None:
                         help="horizon of the UTD/LR schedules (default: the paper's run length for --env)")
     parser.add_argument("--out", type=Path, required=True, help="sweep folder (re-running the command resumes it)")
     parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes")
-    parser.add_argument("--eval-every", type=int, default=5000, help="env steps between evaluations")
-    parser.add_argument("--eval-episodes", type=int, default=200, help="episodes per evaluation")
-    parser.add_argument("--checkpoint-every", type=int, default=5000, help="env steps between checkpoints")
-    parser.add_argument("--override", nargs="*", default=[],
-                        help="preset fields or other constructor arguments of the algorithm, as Python literals, e.g. "
-                             "learning_starts=1000 or 'transformer_kwargs={\"eval_attention_dropout\": True}'")
-    parser.add_argument("--env-kwargs", nargs="*", default=[],
-                        help="arguments of every run's training and evaluation envs, e.g. digits=sklearn or "
-                             "mnist_dir=path/to/MNIST/raw (TactileMNIST's digit set); a run resumes only with the ones "
-                             "it started with")
+    add_run_arguments(parser)
     parser.add_argument("--backend", choices=["processes", "ray"], default="processes",
                         help="where the runs go: local processes (--jobs) or a Ray cluster")
     parser.add_argument("--paper-curves", type=Path, default=default_paper_curves(),

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sb3_apple.cli.common import HelpFormatter, parse_overrides
+from sb3_apple.cli.common import HelpFormatter, add_run_arguments, parse_overrides
 from sb3_apple.experiments.methods import METHODS
 from sb3_apple.experiments.training import train_run
 
@@ -27,14 +27,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> None:
     parser.add_argument("--schedule-steps", type=int, default=None, help="horizon of the UTD/LR schedules (default: --steps)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the model, its envs and its evaluations")
     parser.add_argument("--out", type=Path, required=True, help="run folder (re-running the command resumes it)")
-    parser.add_argument("--eval-every", type=int, default=5000, help="env steps between evaluations")
-    parser.add_argument("--eval-episodes", type=int, default=200, help="episodes per evaluation")
-    parser.add_argument("--checkpoint-every", type=int, default=5000, help="env steps between checkpoints")
-    parser.add_argument("--override", nargs="*", default=[],
-                        help="preset fields or other constructor arguments of the algorithm, as Python literals, e.g. "
-                             "learning_starts=1000 or 'transformer_kwargs={\"eval_attention_dropout\": True}'")
-    parser.add_argument("--env-kwargs", nargs="*", default=[],
-                        help="arguments of the training and evaluation envs, e.g. digits=sklearn")
+    add_run_arguments(parser)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the updates are too small to gain)")
     args = parser.parse_args(argv)
     train_run(
