@@ -11,12 +11,14 @@ import apple_envs  # noqa: F401
 from benchmarks import (
     information_check,
     init_statistics,
+    learning_rate_budget,
     predictor_probe,
     random_control_updates,
     touch_rate,
     touch_statistics,
 )
 from sb3_apple import AppleSAC
+from sb3_apple.common.schedules import summed_learning_rate
 
 
 @pytest.mark.slow  # trains 240 steps first
@@ -47,6 +49,31 @@ def test_predictor_probe_steps_only_the_predictor_and_never_on_the_held_out_epis
 
 
 @pytest.mark.slow
+def test_the_learning_rate_budget_sums_a_runs_logged_rates_as_its_preset_projects_them(tmp_path):
+    """benchmarks/learning_rate_budget.py: a run logged at a constant rate and UTD (two starts, as a resumed run
+    writes them) sums to rate x UTD x steps; a preset reaches a summed rate where its own sum says it does."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    for start, stop in ((0, 6), (6, 11)):
+        writer = SummaryWriter(str(tmp_path / "tb" / f"start_{start}"))
+        for step in range(start, stop):
+            writer.add_scalar("train/learning_rate_actor", 2e-4, 10_000 * step)
+            writer.add_scalar("train/utd", 0.5, 10_000 * step)
+        writer.close()
+    rows = learning_rate_budget.measured_budget(tmp_path, every=25_000)
+    assert [step for step, _, _ in rows] == [25_000, 50_000, 75_000, 100_000]
+    for step, updates, summed in rows:
+        assert updates == pytest.approx(0.5 * step) and summed == pytest.approx(1e-4 * step)
+    with pytest.raises(SystemExit, match="no train/learning_rate_actor"):
+        learning_rate_budget.measured_budget(tmp_path / "empty", every=25_000)
+
+    preset = learning_rate_budget.method_preset("rand_act", has_vision=True)
+    assert preset.lr_schedule == "constant"  # APPLE-RND runs CrossQ's released configuration
+    reached = learning_rate_budget.step_reaching(preset, 20.0, 5_000_000)
+    assert summed_learning_rate(preset, reached - 500, 5_000_000) < 20.0 <= summed_learning_rate(preset, reached, 5_000_000)
+    assert learning_rate_budget.step_reaching(preset, 1e9, 5_000_000) is None
+
+
 def test_a_fixed_grid_of_touches_carries_the_class():
     """Information check: 1-nearest-neighbour on the images of 25 touches beats chance (0.1) by a wide margin."""
     accuracy = information_check.touch_grid_accuracy(train_objects=400)

@@ -7,7 +7,13 @@ import pytest
 
 import apple_envs  # noqa: F401
 from sb3_apple.common.presets import get_preset
-from sb3_apple.common.schedules import UpdateAccumulator, learning_rate_factor, linear_ramp
+from sb3_apple.common.schedules import (
+    UpdateAccumulator,
+    learning_rate_factor,
+    linear_ramp,
+    summed_learning_rate,
+    updates_by,
+)
 
 
 def test_schedules():
@@ -25,6 +31,27 @@ def test_schedules():
     # UTD 0.25 with 4 envs: one update per vector step; UTD 0.3: fractions carry over
     assert [accumulator.updates_for(4, 0.25) for _ in range(3)] == [1, 1, 1]
     assert sum(accumulator.updates_for(1, 0.3) for _ in range(10)) == 3
+
+
+def test_the_summed_learning_rate_follows_the_schedules():
+    """Constant rates sum to rate x steps; a warm-up from 0 over the run's updates sums to a parabola in the updates."""
+    horizon = 1_000_000
+    crossq = get_preset("crossq", True)  # constant rates, UTD ramping from 0.25
+    updates = updates_by(crossq, 300_000, horizon) - updates_by(crossq, crossq.learning_starts, horizon)
+    assert summed_learning_rate(crossq, 300_000, horizon) == pytest.approx(crossq.actor_learning_rate * updates)
+    assert summed_learning_rate(crossq, 300_000, horizon, "critic") == pytest.approx(crossq.critic_learning_rate * updates)
+    # Twice the steps per update (one actor step per critic update -> two) is twice the sum
+    doubled = crossq.override(actor_steps_per_round=4)
+    assert summed_learning_rate(doubled, 300_000, horizon) == pytest.approx(2 * crossq.actor_learning_rate * updates)
+    assert summed_learning_rate(crossq, 1000, horizon) == 0.0  # before learning_starts nothing has stepped
+
+    sac = get_preset("sac", True).override(initial_utd=1.0, final_utd=1.0, learning_starts=0)
+    warm_up_updates = sac.lr_warmup_fraction * horizon  # UTD 1: updates are env steps
+    for step in (0.3 * warm_up_updates, warm_up_updates):
+        expected = sac.actor_learning_rate * step**2 / (2 * warm_up_updates)
+        assert summed_learning_rate(sac, step, horizon) == pytest.approx(expected, rel=1e-4)
+    with pytest.raises(ValueError, match="'actor' or 'critic'"):
+        summed_learning_rate(sac, 1000, horizon, "prediction")
 
 
 def test_presets_follow_the_paper():

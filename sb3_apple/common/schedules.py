@@ -68,6 +68,36 @@ def learning_rate_progress(preset: ApplePreset, progress: float, updates_made: i
     return min(1.0, updates_made / max(updates_by(preset, horizon, horizon), 1.0))
 
 
+def summed_learning_rate(
+    preset: ApplePreset, env_step: float, horizon: int, optimizer: str = "actor", points: int = 2000
+) -> float:
+    """The sum of the learning rates of all steps that ``optimizer`` (``"actor"``: backbone, actor and prediction
+    heads; ``"critic"``) has taken by ``env_step`` under the preset's UTD and learning-rate schedules over ``horizon``
+    env steps, updates beginning at ``learning_starts``.
+
+    Adam moves a weight by about its learning rate per step, so this sum is how far the schedule has let the weights
+    move: two runs whose predictors leave the uniform prediction at about the same summed rate are paced by their
+    schedules, not by what their touches show. Integrated over ``points`` intervals (trapezoids: exact for a
+    constant rate).
+    """
+    if optimizer not in ("actor", "critic"):
+        raise ValueError(f"optimizer must be 'actor' or 'critic', got {optimizer!r}.")
+    base = preset.actor_learning_rate if optimizer == "actor" else preset.critic_learning_rate
+    steps_per_update = preset.actor_steps_per_round / preset.policy_delay if optimizer == "actor" else 1.0
+    start = min(float(preset.learning_starts), env_step)
+    first = updates_by(preset, start, horizon)
+    total, previous_updates, previous_factor = 0.0, 0.0, 0.0
+    for point in range(points + 1):
+        step = start + (env_step - start) * point / points
+        updates = updates_by(preset, step, horizon) - first
+        progress = learning_rate_progress(preset, step / horizon, round(updates), horizon)
+        factor = learning_rate_factor(preset.lr_schedule, progress, preset.lr_warmup_fraction)
+        if point:
+            total += 0.5 * (factor + previous_factor) * (updates - previous_updates)
+        previous_updates, previous_factor = updates, factor
+    return base * steps_per_update * total
+
+
 class UpdateAccumulator:
     """Turns env steps into gradient updates at a fractional UTD ratio; the fractions carry over between calls.
 
