@@ -32,7 +32,7 @@ from benchmarks.take_off import read_scalars
 from sb3_apple.cli.common import HelpFormatter
 from sb3_apple.common.off_policy import observation_has_vision
 from sb3_apple.common.presets import ApplePreset, get_preset
-from sb3_apple.common.schedules import summed_learning_rate, updates_by
+from sb3_apple.common.schedules import summed_learning_rate, updates_made
 from sb3_apple.experiments.methods import METHODS
 
 
@@ -92,8 +92,8 @@ def main() -> None:
     print(f"{args.env} ({'vision' if has_vision else 'no vision'} presets), schedules over {horizon:,} env steps")
     for method in args.methods:
         preset = method_preset(method, has_vision)
-        cells = [f"{step:,}: {updates_by(preset, step, horizon) - updates_by(preset, preset.learning_starts, horizon):,.0f}"
-                 f" updates, summed rate {summed_learning_rate(preset, step, horizon):.2f}" for step in args.at]
+        cells = [f"{step:,}: {updates_made(preset, step, horizon):,.0f} updates, "
+                 f"summed rate {summed_learning_rate(preset, step, horizon):.2f}" for step in args.at]
         print(f"{method:>14}  " + "; ".join(cells))
         if args.reach is not None:
             reached = step_reaching(preset, args.reach, horizon)

@@ -68,6 +68,12 @@ def learning_rate_progress(preset: ApplePreset, progress: float, updates_made: i
     return min(1.0, updates_made / max(updates_by(preset, horizon, horizon), 1.0))
 
 
+def updates_made(preset: ApplePreset, env_step: float, horizon: int) -> float:
+    """Critic updates made by ``env_step``: the UTD schedule's count, less that of the ``learning_starts`` steps before
+    the first update."""
+    return updates_by(preset, env_step, horizon) - updates_by(preset, min(float(preset.learning_starts), env_step), horizon)
+
+
 def summed_learning_rate(
     preset: ApplePreset, env_step: float, horizon: int, optimizer: str = "actor", points: int = 2000
 ) -> float:
@@ -85,11 +91,10 @@ def summed_learning_rate(
     base = preset.actor_learning_rate if optimizer == "actor" else preset.critic_learning_rate
     steps_per_update = preset.actor_steps_per_round / preset.policy_delay if optimizer == "actor" else 1.0
     start = min(float(preset.learning_starts), env_step)
-    first = updates_by(preset, start, horizon)
     total, previous_updates, previous_factor = 0.0, 0.0, 0.0
     for point in range(points + 1):
         step = start + (env_step - start) * point / points
-        updates = updates_by(preset, step, horizon) - first
+        updates = updates_made(preset, step, horizon)
         progress = learning_rate_progress(preset, step / horizon, round(updates), horizon)
         factor = learning_rate_factor(preset.lr_schedule, progress, preset.lr_warmup_fraction)
         if point:
