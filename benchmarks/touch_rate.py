@@ -5,9 +5,10 @@
 A step counts as a touch when its sensor image differs from the sensor's empty image (nothing pressed) by more than
 a threshold, given as a fraction of the image's range (0.02 of 255 is 5 grey levels). Both policies run the same
 episodes: the env is seeded alike for each, and which object an episode shows does not depend on the actions. Prints
-the touch rate per threshold for the model (actions sampled, as in evaluation) and for random actions, and the
-mean and spread of the model's actions. Use it when a trained policy's predictor does not beat random touches: it
-tells whether the policy touches the object at all.
+the touch rate per threshold for the model (actions sampled, as in evaluation) and for random actions, the share of
+steps each leaves the sensor at the edge of its range, and the mean and spread of the model's actions. Use it when
+a trained policy's predictor does not beat random touches: it tells whether the policy touches the object at all,
+and whether it has drifted into a side of the plate.
 
 It also prints the model's prediction loss (the env's, read as base reward less reward) on the steps that touch and
 on those that do not, under random touches and under the model's own: while the predictor is still near uniform,
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -29,15 +30,24 @@ from sb3_apple.cli.common import HelpFormatter
 from sb3_apple.experiments.methods import METHODS
 
 THRESHOLDS = (0.02, 0.04, 0.08, 0.16)
+EDGE = 0.999  # |sensor_pos| in x or y at which the sensor stands at the edge of its range (1 is the limit itself)
+
+
+class TouchStatistics(NamedTuple):
+    """What :func:`touch_rates` measured over its episodes."""
+
+    rates: np.ndarray  # the touch rate at each of THRESHOLDS
+    actions: np.ndarray  # the actions taken, (steps, action_dims)
+    loss_touching: float  # the mean prediction loss on the steps that touch (at the lowest threshold)
+    loss_not_touching: float  # ... and on those that do not
+    at_edge: float  # the share of steps whose sensor stands at the edge of its range in x or y
 
 
 def touch_rates(
     env_id: str, model: Any | None, episodes: int, num_envs: int = 16, seed: int = 0, random_actions: bool = False
-) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
+) -> TouchStatistics:
     """Run ``episodes`` whole episodes with the model's sampled actions (uniform random ones with ``random_actions``
-    or without a model) and its predictions (zeros without a model); return the touch rate at each of
-    :data:`THRESHOLDS`, the actions taken ``(steps, action_dims)`` and the mean prediction loss on the steps that touch
-    and on those that do not (at the lowest threshold)."""
+    or without a model) and its predictions (zeros without a model), and measure its touches."""
     vector_env = gym.make_vec(env_id, num_envs=num_envs)
     sensor = getattr(vector_env.unwrapped, "sensor", None)
     if sensor is None:
@@ -52,10 +62,11 @@ def touch_rates(
     env.seed(seed)
     observation = env.reset()
     state, episode_start = None, np.ones(num_envs, dtype=bool)
-    deviations, actions, losses, finished = [], [], [], 0
+    deviations, edges, actions, losses, finished = [], [], [], [], 0
     while finished < episodes:
         images = observation["sensor_img"].astype(np.float32)
         deviations.append(np.abs(images - empty).reshape(num_envs, -1).max(axis=1) / image_range)
+        edges.append(np.abs(observation["sensor_pos"][:, :2]).max(axis=1) >= EDGE)
         if model is None:
             action = {"prediction": np.zeros((num_envs, *prediction_space.shape), dtype=np.float32)}
         else:
@@ -72,8 +83,9 @@ def touch_rates(
     env.close()
     deviation, loss = np.concatenate(deviations), np.concatenate(losses)
     touched = deviation > THRESHOLDS[0]
-    return (np.array([(deviation > threshold).mean() for threshold in THRESHOLDS]), np.concatenate(actions),
-            (float(loss[touched].mean()), float(loss[~touched].mean())))
+    return TouchStatistics(np.array([(deviation > threshold).mean() for threshold in THRESHOLDS]),
+                           np.concatenate(actions), float(loss[touched].mean()), float(loss[~touched].mean()),
+                           float(np.concatenate(edges).mean()))
 
 
 def main() -> None:
@@ -89,12 +101,13 @@ def main() -> None:
     env_id = evaluation_env_id(args.env)
     print(f"{env_id}, {args.episodes} episodes each; touch = image differs from the empty one by more than")
     print(f"{'policy':<10} " + " ".join(f"{threshold:>6.2f}" for threshold in THRESHOLDS)
-          + f"   {args.method}'s prediction loss: touching / not")
+          + f"   at edge   {args.method}'s prediction loss: touching / not")
     results = {name: touch_rates(env_id, model, args.episodes, seed=args.seed, random_actions=name == "random")
                for name in ("random", args.method)}
-    for name, (rates, _, (touching, empty)) in results.items():
-        print(f"{name:<10} " + " ".join(f"{rate:>6.3f}" for rate in rates) + f"   {touching:.3f} / {empty:.3f}")
-    actions = results[args.method][1]
+    for name, result in results.items():
+        print(f"{name:<10} " + " ".join(f"{rate:>6.3f}" for rate in result.rates)
+              + f"   {result.at_edge:>7.3f}   {result.loss_touching:.3f} / {result.loss_not_touching:.3f}")
+    actions = results[args.method].actions
     print(f"{args.method} actions: mean {np.round(actions.mean(axis=0), 3)}, std {np.round(actions.std(axis=0), 3)} "
           f"(uniform on [-1, 1]: std 0.577)")
 

@@ -83,7 +83,7 @@ def test_a_fixed_grid_of_touches_carries_the_class():
 
 def test_touch_rate_counts_the_steps_whose_image_shows_contact():
     """benchmarks/touch_rate.py: random touches reach the digit on some steps; a policy that drives the sensor into
-    a corner of the plate touches less; an env without a tactile sensor is named."""
+    a corner of the plate touches less and stands at the edge; an env without a tactile sensor is named."""
 
     class Corner:  # a model that always moves the sensor to +x, +y
         def predict(self, observation, state, episode_start, deterministic=False):
@@ -91,19 +91,20 @@ def test_touch_rate_counts_the_steps_whose_image_shows_contact():
             return {"action": np.tile(np.float32([1, 1, 0]), (count, 1)),
                     "prediction": np.zeros((count, 10), np.float32)}, None
 
-    random_rates, random_actions, random_losses = touch_rate.touch_rates("TactileMNIST-test-v0", None, episodes=16,
-                                                                        num_envs=8)
-    corner_rates, corner_actions, _ = touch_rate.touch_rates("TactileMNIST-test-v0", Corner(), episodes=16, num_envs=8)
-    assert 0.2 < random_rates[0] < 0.9 and np.all(np.diff(random_rates) <= 0)  # fewer touches at higher thresholds
-    assert corner_rates[0] < random_rates[0] - 0.2, (corner_rates, random_rates)
-    assert random_actions.shape == corner_actions.shape and random_actions.shape[1] == 3
+    random = touch_rate.touch_rates("TactileMNIST-test-v0", None, episodes=16, num_envs=8)
+    corner = touch_rate.touch_rates("TactileMNIST-test-v0", Corner(), episodes=16, num_envs=8)
+    assert 0.2 < random.rates[0] < 0.9 and np.all(np.diff(random.rates) <= 0)  # fewer touches at higher thresholds
+    assert corner.rates[0] < random.rates[0] - 0.2, (corner.rates, random.rates)
+    # the corner model stands at the edge after its first few moves; random touches do now and then
+    assert corner.at_edge > 0.7 and random.at_edge < corner.at_edge - 0.4, (corner.at_edge, random.at_edge)
+    assert random.actions.shape == corner.actions.shape and random.actions.shape[1] == 3
     # zero logits cost ln 10 on every step, touching or not
-    np.testing.assert_allclose(random_losses, np.log(10), rtol=1e-5)
+    np.testing.assert_allclose([random.loss_touching, random.loss_not_touching], np.log(10), rtol=1e-5)
     # the corner model's predictions with random actions: its touches are random ones, its loss still its own
-    mixed_rates, mixed_actions, _ = touch_rate.touch_rates("TactileMNIST-test-v0", Corner(), episodes=16, num_envs=8,
-                                                           random_actions=True)
-    np.testing.assert_array_equal(mixed_rates, random_rates)
-    np.testing.assert_array_equal(mixed_actions, random_actions)
+    mixed = touch_rate.touch_rates("TactileMNIST-test-v0", Corner(), episodes=16, num_envs=8, random_actions=True)
+    np.testing.assert_array_equal(mixed.rates, random.rates)
+    np.testing.assert_array_equal(mixed.actions, random.actions)
+    assert mixed.at_edge == random.at_edge
     with pytest.raises(SystemExit, match="CircleSquare-v0 has no tactile sensor"):
         touch_rate.touch_rates("CircleSquare-v0", None, episodes=1)
 
