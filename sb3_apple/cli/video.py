@@ -2,8 +2,8 @@
 
     sb3-apple video --model runs/crossq.zip --env CircleSquare-v0 --out docs/circle_square_crossq
     sb3-apple video --train-steps 5000 --env CircleSquare-v0 --out /tmp/quick   # trains briefly
-    sb3-apple video --train-steps 8000 --schedule-steps 5000000 --env TactileMNIST-v0 \
-        --out docs/tactile_mnist_crossq
+    sb3-apple video --model runs/tactile_new/TactileMNIST-v0/runs/sac/seed_0/checkpoint-500004.zip \
+        --env TactileMNIST-v0 --out docs/tactile_mnist_sac
 
 Actions are sampled from the policy, as the evaluations behind our curves and the paper's are (``--deterministic``
 takes the mean action). Each frame is the env's ``render_mode="rgb_array"`` picture: the image, the glimpse (or
