@@ -9,6 +9,7 @@ from helpers import SMALL
 
 import apple_envs  # noqa: F401
 from benchmarks import (
+    constant_prediction,
     information_check,
     init_statistics,
     learning_rate_budget,
@@ -107,6 +108,32 @@ def test_touch_rate_counts_the_steps_whose_image_shows_contact():
     assert mixed.at_edge == random.at_edge
     with pytest.raises(SystemExit, match="CircleSquare-v0 has no tactile sensor"):
         touch_rate.touch_rates("CircleSquare-v0", None, episodes=1)
+
+
+def test_constant_prediction_replays_the_episodes_that_an_evaluation_with_the_same_seed_draws():
+    """benchmarks/constant_prediction.py: its zero prediction scores what an evaluation of a model that predicts
+    zeros scores with the same seed, another seed draws other digits, and the median target is no worse."""
+    from sb3_apple.common.evaluation import evaluate_active_perception
+    from sb3_apple.common.vec_env import make_active_perception_vec_env
+
+    class Zeros:  # a model that touches at random and predicts the training digits' mean volume
+        device = torch.device("cpu")
+
+        def predict(self, observation, state, episode_start, deterministic=False):
+            count = len(episode_start)
+            actions = np.random.default_rng().uniform(-1, 1, (count, 3)).astype(np.float32)
+            return {"action": actions, "prediction": np.zeros((count, 1), np.float32)}, None
+
+    env = make_active_perception_vec_env("TactileMNISTVolume-test-v0", 4, {"max_objects": 40})
+    zero, targets = constant_prediction.constant_prediction_metrics(env, seed=7, episodes=12)
+    evaluated = evaluate_active_perception(Zeros(), env, 12, seed=7)
+    np.testing.assert_allclose(zero["error_final"], evaluated["error_final"], rtol=1e-6)
+    assert targets.shape == (12, 1)
+    _, other_targets = constant_prediction.constant_prediction_metrics(env, seed=8, episodes=12)
+    assert not np.array_equal(targets, other_targets)
+    median, median_targets = constant_prediction.constant_prediction_metrics(env, 7, 12, np.median(targets, axis=0))
+    np.testing.assert_array_equal(median_targets, targets)
+    assert median["error_final"] <= zero["error_final"] + 1e-6
 
 
 def test_touch_statistics_read_a_synthetic_tactile_mnist_gif_and_our_env(tmp_path):

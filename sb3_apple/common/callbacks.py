@@ -8,11 +8,11 @@ import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_apple.common.evaluation import evaluate_active_perception, evaluation_env_id
 from sb3_apple.common.save_util import current_class_name
+from sb3_apple.common.utils import episode_seed
 from sb3_apple.common.vec_env import make_active_perception_vec_env
 
 if TYPE_CHECKING:
@@ -75,9 +75,7 @@ class AppleEvalCallback(BaseCallback):
     def evaluate(self) -> dict[str, float]:
         run_seed = self.model.seed if self.seed is None else self.seed
         # One seed per (run seed, env step): every evaluation differs from the others, and repeats across runs.
-        seed = None
-        if run_seed is not None:
-            seed = int(np.random.SeedSequence([run_seed, self.model.num_timesteps]).generate_state(1)[0])
+        seed = None if run_seed is None else episode_seed(run_seed, self.model.num_timesteps)
         self.last_results = evaluate_active_perception(
             self.model, self.eval_env, self.num_episodes, self.deterministic, seed
         )
