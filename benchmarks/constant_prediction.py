@@ -12,7 +12,9 @@ For each evaluation step this replays those episodes (which object an episode sh
 the actions are uniform random) with a constant prediction: zeros, i.e. the uniform class distribution for
 classification and the training targets' mean for a z-scored regression target such as the volume (what a predictor
 that has learnt nothing from its touches converges to under its squared error); and, for a scalar target, the
-episodes' median target, the best constant in hindsight for an absolute error. Prints each, beside the run's row.
+episodes' median target, the best constant in hindsight for an absolute error. Prints each, beside the run's row;
+``--out`` writes them as a CSV (``seed``, ``step``, the zeros' ``<metric>_final`` and the median's
+``median_<metric>_final``), which ``results_page.py`` reads as ``<results folder>/<env>/constant_prediction.csv``.
 """
 
 from __future__ import annotations
@@ -61,6 +63,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="the run's seed")
     parser.add_argument("--episodes", type=int, default=200, help="episodes per evaluation (the run's)")
     parser.add_argument("--n-envs", type=int, default=16, help="evaluation envs (the run's: 16 by default)")
+    parser.add_argument("--out", type=Path, help="write the constants' final metrics to this CSV")
     args = parser.parse_args()
     rows = list(csv.DictReader(args.curve.open())) if args.curve else []
     steps = [int(row["step"]) for row in rows] or args.steps
@@ -71,19 +74,29 @@ def main() -> None:
     env = make_active_perception_vec_env(env_id, args.n_envs)
     scalar = env.prediction_space.shape == (1,)
     print(f"{env_id}, {args.episodes} episodes per evaluation, run seed {args.seed}: final metrics")
+    table = []
     for index, step in enumerate(steps):
         seed = episode_seed(args.seed, step)
         zero, targets = constant_prediction_metrics(env, seed, args.episodes)
-        line = f"{step:>8}  zeros: " + ", ".join(f"{k} {v:.4f}" for k, v in zero.items() if k.endswith("_final"))
+        record = {"seed": args.seed, "step": step, **{k: v for k, v in zero.items() if k.endswith("_final")}}
+        line = f"{step:>8}  zeros: " + ", ".join(f"{k} {v:.4f}" for k, v in list(record.items())[2:])
         if scalar:
             median, _ = constant_prediction_metrics(env, seed, args.episodes, np.median(targets, axis=0))
-            line += "  median target: " + ", ".join(
-                f"{k} {v:.4f}" for k, v in median.items() if k.endswith("_final"))
+            medians = {f"median_{k}": v for k, v in median.items() if k.endswith("_final")}
+            record.update(medians)
+            line += "  median target: " + ", ".join(f"{k[len('median_'):]} {v:.4f}" for k, v in medians.items())
+        table.append(record)
         if rows:
             line += "  run: " + ", ".join(f"{k} {float(v):.4f}" for k, v in rows[index].items()
                                            if k.endswith("_final") and not k.startswith("train_"))
         print(line, flush=True)
     env.close()
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        with args.out.open("w", newline="") as file:
+            writer = csv.DictWriter(file, fieldnames=list(table[0]))
+            writer.writeheader()
+            writer.writerows({k: f"{v:.6g}" if isinstance(v, float) else v for k, v in r.items()} for r in table)
 
 
 if __name__ == "__main__":

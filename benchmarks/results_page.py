@@ -8,9 +8,11 @@ commands, notes; ``readme_env``, how the README's table names its env where the 
 section: one table of every method at the last step all its seeds reached (ours mean +- std over seeds, the
 paper's 5-seed mean +- std interpolated at the same step) and the folder's overlay plots (``curves.png``, drawn by
 ``sb3-apple report``, and ``curves_clp.png`` of p(true label) where the folder has one, from ``--metric
-correct_label_prob``); a folder whose ``results.json`` names ``theirs`` sets our seeds beside the authors' code
-instead (``sb3_apple.experiments.take_off``; plots ``take_off.png`` and ``signals.png``, drawn by
-``benchmarks/take_off.py report``). ``speed.csv`` becomes the speed table and ``open_questions.md`` closes the page.
+correct_label_prob``). Where the env's folder has a ``constant_prediction.csv`` (``benchmarks/constant_prediction.py
+--out``), the table adds a constant prediction's metric on the same episodes. A folder whose ``results.json`` names
+``theirs`` sets our seeds beside the authors' code instead (``sb3_apple.experiments.take_off``; plots
+``take_off.png`` and ``signals.png``, drawn by ``benchmarks/take_off.py report``). ``speed.csv`` becomes the speed
+table and ``open_questions.md`` closes the page.
 Folders under ``superseded/`` are listed, not tabulated.
 """
 
@@ -31,6 +33,7 @@ from sb3_apple.experiments.paper import PaperCurves, default_paper_curves, read_
 RESULTS = Path(__file__).resolve().parent / "results"
 PAGE = Path(__file__).resolve().parent / "RESULTS.md"
 README = Path(__file__).resolve().parents[1] / "README.md"
+CONSTANT = "constant_prediction.csv"
 TABLE_START, TABLE_END = "<!-- results-table -->", "<!-- /results-table -->"
 # The metric of each env's figures in the paper (accuracy elsewhere), and whether lower is better
 METRICS = {"TactileMNISTVolume-v0": "error", "Toolbox-v0": "error"}
@@ -54,10 +57,22 @@ def paper_at(paper: PaperCurves, env: str, method: str, kind: str, step: float) 
     return f"{np.interp(step, curve['x'], curve['y_mean']):.3f} +- {np.interp(step, curve['x'], curve['y_std']):.3f}"
 
 
-def rows(folder: Path, paper: PaperCurves) -> list[list[str]]:
+def constant_at(env_dir: Path, metric: str, step: float) -> str:
+    """The constant prediction's eval final metric on the episodes of the evaluation at ``step``
+    (``constant_prediction.csv``, written by ``benchmarks/constant_prediction.py --out``), or "-"."""
+    path = env_dir / CONSTANT
+    if not path.exists():
+        return "-"
+    columns = read_columns(path)
+    values = columns[f"{metric}_final"][columns["step"] == step]  # one per run seed it was computed for
+    return f"{values.mean():.3f}" if len(values) else "-"
+
+
+def rows(folder: Path, paper: PaperCurves, constant: bool = False) -> list[list[str]]:
     """One row per method of the folder: method, seeds, env steps, ours eval final (and, for accuracy, the eval
     probability of the true label), ours train final, the paper's eval / train final, all at the last step that every
-    seed reached."""
+    seed reached; with ``constant``, then the constant prediction's eval final on the same episodes (see
+    :func:`constant_at`)."""
     meta = json.loads((folder / "results.json").read_text())
     env = meta["env"]
     metric = METRICS.get(env, "accuracy")
@@ -65,14 +80,15 @@ def rows(folder: Path, paper: PaperCurves) -> list[list[str]]:
     for method in meta["methods"]:
         curves = seed_curves(folder / env, method)
         if not curves:
-            table.append([method, "0", "-", "(no row yet)", "", "", "", ""])
+            table.append([method, "0", "-", "(no row yet)", "", "", "", "", *([""] if constant else [])])
             continue
         step = min(c["step"][-1] for c in curves)
         label_prob = at_step(curves, "correct_label_prob_final", step) if metric == "accuracy" else "-"
         table.append([method, str(len(curves)), f"{int(step / 1000)}K", at_step(curves, f"{metric}_final", step),
                       label_prob, at_step(curves, f"train_{metric}_final", step),
                       paper_at(paper, env, method, "eval", step),
-                      paper_at(paper, env, method, "train", step)])
+                      paper_at(paper, env, method, "train", step),
+                      *([constant_at(folder / env, metric, step)] if constant else [])])
     return table
 
 
@@ -86,12 +102,15 @@ def section(folder: Path, paper: PaperCurves) -> list[str]:
         lines += take_off.report(folder, paper, plot=False)
         plots = [env_dir / "take_off.png", env_dir / "signals.png"]
     else:
+        # Each evaluation draws its own episodes; a constant prediction on the same ones says what its row is worth.
+        constant = (env_dir / CONSTANT).exists()
         lines += [
             f"| method | seeds | env steps | ours, eval final {metric} | ours, eval final p(true label) | "
-            f"ours, train final {metric} | paper, eval final | paper, train final | wall time |",
-            "|---|---|---|---|---|---|---|---|---|",
+            f"ours, train final {metric} | paper, eval final | paper, train final | "
+            + ("constant prediction, same episodes | " if constant else "") + "wall time |",
+            "|---|---|---|---|---|---|---|---|" + ("---|" if constant else "") + "---|",
         ]
-        for row in rows(folder, paper):
+        for row in rows(folder, paper, constant):
             lines.append("| " + " | ".join([*row, meta["wall_time"].get(row[0], "-")]) + " |")
         # curves_clp.png (``sb3-apple report --metric correct_label_prob``): p(true label), where accuracy is unclear
         plots = [env_dir / "curves.png", env_dir / "curves_clp.png"]

@@ -201,6 +201,14 @@ def test_the_results_page_is_written_from_the_curves(tmp_path, monkeypatch):
     assert "| sac | 0 | - | (no row yet) |" in text
     assert "| 2.0x |" in text and "`superseded/old`" in text and "## Open questions" in text
     assert "(results/circle/CircleSquare-v0/curves_clp.png)" in text and "curves.png)" not in text
+    assert "constant prediction" not in text
+    # a constant prediction's metric on the same episodes: at the row's step (two run seeds averaged), "-" elsewhere
+    (results / "circle" / "CircleSquare-v0" / "constant_prediction.csv").write_text(
+        "seed,step,accuracy_final\n0,5000,0.2\n1,5000,0.3\n0,10000,0.9\n")
+    text = results_page.page(PaperCurves(tmp_path / "paper"))
+    assert "| paper, train final | constant prediction, same episodes | wall time |" in text
+    assert "| crossq | 2 | 5K | 0.600 +- 0.100 | 0.500 +- 0.100 | 0.700 +- 0.100 | - | 0.600 +- 0.200 | 0.250 | 1 h |" in text
+    assert "| sac | 0 | - | (no row yet) |  |  |  |  |  | - |" in text
 
 
 def test_the_authors_seeds_are_read_from_their_tensorboard_files_and_set_beside_ours(tmp_path, monkeypatch):
