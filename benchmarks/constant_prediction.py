@@ -13,8 +13,9 @@ the actions are uniform random) with a constant prediction: zeros, i.e. the unif
 classification and the training targets' mean for a z-scored regression target such as the volume (what a predictor
 that has learnt nothing from its touches converges to under its squared error); and, for a scalar target, the
 episodes' median target, the best constant in hindsight for an absolute error. Prints each, beside the run's row;
-``--out`` writes them as a CSV (``seed``, ``step``, the zeros' ``<metric>_final`` and the median's
-``median_<metric>_final``), which ``results_page.py`` reads as ``<results folder>/<env>/constant_prediction.csv``.
+``--out`` writes them into a CSV (``seed``, ``step``, the zeros' ``<metric>_final`` and the median's
+``median_<metric>_final``; its rows of other run seeds are kept), which ``results_page.py`` reads as
+``<results folder>/<env>/constant_prediction.csv``.
 """
 
 from __future__ import annotations
@@ -92,10 +93,13 @@ def main() -> None:
         print(line, flush=True)
     env.close()
     if args.out:
+        # The rows of the other run seeds stay: the results page averages a step's rows over the seeds.
+        kept = [r for r in csv.DictReader(args.out.open()) if int(r["seed"]) != args.seed] if args.out.exists() else []
         args.out.parent.mkdir(parents=True, exist_ok=True)
         with args.out.open("w", newline="") as file:
             writer = csv.DictWriter(file, fieldnames=list(table[0]))
             writer.writeheader()
+            writer.writerows(kept)
             writer.writerows({k: f"{v:.6g}" if isinstance(v, float) else v for k, v in r.items()} for r in table)
 
 
