@@ -47,9 +47,9 @@ def constant_prediction_metrics(
     finished: list[dict[str, np.ndarray]] = []
     targets: list[np.ndarray] = []
     space = env.action_space
+    predictions = np.broadcast_to(constant, (env.num_envs, *shape)).copy()
     while len(finished) < episodes:
         actions = generator.uniform(space.low, space.high, (env.num_envs, *space.shape)).astype(np.float32)
-        predictions = np.broadcast_to(constant, (env.num_envs, *shape)).copy()
         _, _, dones, infos = env.step({"action": actions, "prediction": predictions})
         record_episode_metrics(running, finished, infos, dones)
         targets += [np.asarray(infos[i]["target"]) for i in np.flatnonzero(dones)]
@@ -79,8 +79,9 @@ def main() -> None:
     for index, step in enumerate(steps):
         seed = episode_seed(args.seed, step)
         zero, targets = constant_prediction_metrics(env, seed, args.episodes)
-        record = {"seed": args.seed, "step": step, **{k: v for k, v in zero.items() if k.endswith("_final")}}
-        line = f"{step:>8}  zeros: " + ", ".join(f"{k} {v:.4f}" for k, v in list(record.items())[2:])
+        finals = {k: v for k, v in zero.items() if k.endswith("_final")}
+        record = {"seed": args.seed, "step": step, **finals}
+        line = f"{step:>8}  zeros: " + ", ".join(f"{k} {v:.4f}" for k, v in finals.items())
         if scalar:
             median, _ = constant_prediction_metrics(env, seed, args.episodes, np.median(targets, axis=0))
             medians = {f"median_{k}": v for k, v in median.items() if k.endswith("_final")}
