@@ -475,10 +475,11 @@ def test_row24_targets_follow_the_online_networks_after_the_actor_steps_and_laye
     # An actor step moves a weight by about its learning rate, so the two orders differ by about tau * 5e-5, near
     # float32's resolution: compare the distances to both candidates instead of one tolerance.
     after, other = 0.0, 0.0
-    for before, critic_stepped, online, target in zip(target_before, before_actor, policy.backbone.parameters(),
-                                                   policy.backbone_target.parameters(), strict=True):
-        after += float(((1 - model.tau) * before + model.tau * online - target).abs().sum())
-        other += float(((1 - model.tau) * before + model.tau * critic_stepped - target).abs().sum())
+    with torch.no_grad():
+        for before, critic_stepped, online, target in zip(target_before, before_actor, policy.backbone.parameters(),
+                                                       policy.backbone_target.parameters(), strict=True):
+            after += float(((1 - model.tau) * before + model.tau * online - target).abs().sum())
+            other += float(((1 - model.tau) * before + model.tau * critic_stepped - target).abs().sum())
     assert after < other / 10
     norms = [m for m in policy.modules() if isinstance(m, torch.nn.LayerNorm)]
     assert norms and all(norm.eps == 1e-6 for norm in norms)
