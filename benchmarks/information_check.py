@@ -56,7 +56,7 @@ def main() -> None:
     parser.add_argument("--digits", choices=sorted(DIGIT_SOURCES), default="mnist5k", help="the digit set")
     parser.add_argument("--train-objects", type=int, nargs="+", default=[400], help="training digits to fit on")
     parser.add_argument("--test-objects", type=int, default=None, help="test digits to score (default: all)")
-    parser.add_argument("--sensor", choices=["gelsight", "depth", "taxim"], default="gelsight", help="the env's sensor=")
+    parser.add_argument("--sensor", default="gelsight", help="the env's sensor= (gelsight, depth or taxim)")
     args = parser.parse_args()
     source = f"{args.mnist_dir or args.digits}, {args.sensor}"
     for count in args.train_objects:
